@@ -1,0 +1,202 @@
+"""The settings model: every tunable of a match, grouped, with units and ranges.
+
+Lengths are metres, angles radians, time seconds, unless a name says otherwise.
+Arena positions are given for the blue team in its robot-local (base) frame; the red team's
+are the mirror image (y negated), see `ArenaSettings.mirror_y`.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+
+class _Group(BaseModel):
+    """A settings group: unknown keys are errors, assignments are validated."""
+
+    model_config = ConfigDict(extra="forbid", validate_assignment=True, frozen=False)
+
+
+XY = tuple[float, float]
+
+
+class MatchSettings(_Group):
+    duration_s: float = Field(240.0, gt=0, le=3600, description="[s] match length in backend time")
+
+
+class ArenaSettings(_Group):
+    base_world_y: float = Field(
+        0.99, gt=0, le=3, description="[m] |y| of each robot base in the world frame (blue +, red -)"
+    )
+    platform_size: float = Field(0.25, gt=0, le=1, description="[m] side of the square platforms")
+    platform_height: float = Field(0.20, gt=0, le=1, description="[m] top surface z of platforms")
+    static_platform_xy: XY = Field(
+        (0.562, 0.169), description="[m] static platform centre, blue robot-local (x, y)"
+    )
+    goal_platform_xy: XY = Field(
+        (0.562, -0.169), description="[m] goal platform centre, blue robot-local (x, y)"
+    )
+    turntable_radius: float = Field(0.3048, gt=0, le=1, description="[m] turntable radius")
+    turntable_height: float = Field(0.20, gt=0, le=1, description="[m] turntable top surface z")
+    turntable_speed: float = Field(
+        0.0523, ge=-1, le=1, description="[rad/s] turntable angular velocity about +z"
+    )
+    block_size: float = Field(0.05, gt=0.01, le=0.1, description="[m] cube side")
+    block_mass: float = Field(0.1, gt=0, le=2, description="[kg] cube mass")
+    static_grid_half: float = Field(
+        0.0635, ge=0, le=0.1, description="[m] half spacing of the 2 x 2 static block grid"
+    )
+    static_noise: float = Field(
+        0.0125, ge=0, le=0.03, description="[m] uniform xy noise of static blocks (+/-)"
+    )
+    dynamic_count: int = Field(8, ge=0, le=8, description="[blocks] dynamic blocks on the turntable")
+    dynamic_radius: float = Field(
+        0.2413, gt=0, le=0.3, description="[m] nominal radius of dynamic blocks"
+    )
+    dynamic_radius_noise: float = Field(
+        0.0127, ge=0, le=0.03, description="[m] uniform radius noise of dynamic blocks (+/-)"
+    )
+    dynamic_angle_noise: float = Field(
+        0.1, ge=0, le=0.39, description="[rad] uniform angle noise of dynamic blocks (+/-)"
+    )
+    tag_size: float = Field(
+        0.03773, gt=0, le=0.05, description="[m] side of a tag's black square"
+    )
+
+    def mirror_y(self, team: str) -> float:
+        """+1 for blue, -1 for red: multiply blue robot-local y by this."""
+        return 1.0 if team == "blue" else -1.0
+
+
+class RobotSettings(_Group):
+    velocity_scale: float = Field(
+        1.0, gt=0, le=1, description="[1] fraction of the Panda's joint velocity limits used"
+    )
+    acceleration_scale: float = Field(
+        0.5, gt=0, le=1, description="[1] fraction of the Panda's joint acceleration limits used"
+    )
+    jerk_scale: float = Field(
+        0.1, gt=0, le=1, description="[1] fraction of the Panda's joint jerk limits used"
+    )
+    control_hz: float = Field(
+        240.0, ge=50, le=1000, description="[Hz] rate at which trajectories are streamed"
+    )
+    gripper_force: float = Field(
+        20.0, gt=0, le=70, description="[N] grasp force (the course's ROS interface clamps to 50)"
+    )
+    gripper_speed: float = Field(
+        0.1, gt=0, le=0.2, description="[m/s] finger opening speed"
+    )
+
+
+class OffsetSettings(_Group):
+    pregrasp_height: float = Field(
+        0.05, ge=0.01, le=0.3, description="[m] TCP height above the grasp point before descending"
+    )
+    grasp_depth: float = Field(
+        0.0, ge=-0.02, le=0.02, description="[m] TCP below the block centre at grasp (+ is deeper)"
+    )
+    retract_height: float = Field(
+        0.10, ge=0.01, le=0.3, description="[m] straight lift after a grasp"
+    )
+    place_clearance: float = Field(
+        0.004, ge=0, le=0.03, description="[m] gap left under a block before release"
+    )
+    preplace_height: float = Field(
+        0.10, ge=0.01, le=0.3, description="[m] TCP height above the place pose before lowering"
+    )
+    camera_x: float = Field(0.0, ge=-0.05, le=0.05, description="[m] camera offset, TCP x")
+    camera_y: float = Field(0.0, ge=-0.05, le=0.05, description="[m] camera offset, TCP y")
+    camera_z: float = Field(0.0, ge=-0.05, le=0.05, description="[m] camera offset, TCP z")
+
+
+class ToleranceSettings(_Group):
+    ik_position: float = Field(
+        1e-4, gt=0, le=0.01, description="[m] IK position tolerance"
+    )
+    ik_rotation: float = Field(
+        1e-3, gt=0, le=0.1, description="[rad] IK rotation tolerance"
+    )
+    grasp_width_min: float = Field(
+        0.040, ge=0, le=0.08, description="[m] finger opening below which a grasp is empty"
+    )
+    grasp_width_max: float = Field(
+        0.058, ge=0, le=0.08, description="[m] finger opening above which nothing was gripped"
+    )
+    line_deviation: float = Field(
+        0.001, gt=0, le=0.01, description="[m] allowed TCP deviation from a Cartesian line"
+    )
+
+    @model_validator(mode="after")
+    def _widths_ordered(self) -> "ToleranceSettings":
+        if self.grasp_width_min >= self.grasp_width_max:
+            raise ValueError(
+                f"grasp_width_min ({self.grasp_width_min}) must be below grasp_width_max "
+                f"({self.grasp_width_max})"
+            )
+        return self
+
+
+class StrategySettings(_Group):
+    name: Literal["seed", "tower"] = Field("seed", description="strategy that makes the choices")
+    static_only: bool = Field(False, description="skip the turntable")
+    max_grasp_attempts: int = Field(
+        3, ge=1, le=10, description="[attempts] per block before it is skipped"
+    )
+    dynamic_attempts: int = Field(
+        4, ge=1, le=20, description="[attempts] dynamic grasps before resetting"
+    )
+    dynamic_roll_deg: float = Field(
+        25.0, ge=0, le=60, description="[deg] gripper roll when grasping from the turntable"
+    )
+    dynamic_wait_s: float = Field(
+        5.0, gt=0, le=60, description="[s] wait with open fingers for a passing block"
+    )
+    params: dict[str, Any] = Field(
+        default_factory=dict, description="free parameters of the chosen strategy"
+    )
+
+
+class SimSettings(_Group):
+    gui: bool = Field(False, description="open a PyBullet window and pace at real time")
+    physics_hz: float = Field(240.0, ge=120, le=2000, description="[Hz] physics step rate")
+    solver_iterations: int = Field(
+        150, ge=10, le=1000, description="[iterations] constraint solver iterations per step"
+    )
+    charge_compute: bool = Field(
+        True, description="controller compute time advances the match clock (as on hardware)"
+    )
+    camera_width: int = Field(800, ge=64, le=1920, description="[px] wrist camera image width")
+    camera_height: int = Field(448, ge=48, le=1080, description="[px] wrist camera image height")
+    camera_hfov_deg: float = Field(
+        78.0, gt=10, lt=170, description="[deg] wrist camera horizontal field of view"
+    )
+    renderer: Literal["auto", "tiny", "egl"] = Field(
+        "tiny", description="PyBullet renderer: TinyRenderer, EGL, or EGL with a fallback"
+    )
+
+
+class SafetySettings(_Group):
+    floor_z: float = Field(
+        0.195, ge=0, le=0.5, description="[m] no robot point (but links 0-3) below this z"
+    )
+    joint_margin: float = Field(
+        0.0, ge=0, le=0.2, description="[rad] kept clear of every joint limit"
+    )
+
+
+class Settings(_Group):
+    """All settings of one match."""
+
+    team: Literal["red", "blue"] = Field("blue", description="which side of the arena we play")
+    backend: Literal["pybullet", "franka"] = Field("pybullet", description="robot backend")
+    seed: int = Field(0, ge=0, le=2**31 - 1, description="[1] arena randomisation seed")
+    match: MatchSettings = Field(default_factory=MatchSettings)
+    arena: ArenaSettings = Field(default_factory=ArenaSettings)
+    robot: RobotSettings = Field(default_factory=RobotSettings)
+    offsets: OffsetSettings = Field(default_factory=OffsetSettings)
+    tolerances: ToleranceSettings = Field(default_factory=ToleranceSettings)
+    strategy: StrategySettings = Field(default_factory=StrategySettings)
+    sim: SimSettings = Field(default_factory=SimSettings)
+    safety: SafetySettings = Field(default_factory=SafetySettings)
