@@ -7,7 +7,7 @@ are the mirror image (y negated), see `ArenaSettings.mirror_y`.
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -18,7 +18,9 @@ class _Group(BaseModel):
     model_config = ConfigDict(extra="forbid", validate_assignment=True, frozen=False)
 
 
-XY = tuple[float, float]
+# [m] a position on the table in robot-local coordinates; the arena fits in +/-1.5 m.
+Coordinate = Annotated[float, Field(ge=-1.5, le=1.5)]
+XY = tuple[Coordinate, Coordinate]
 
 
 class MatchSettings(_Group):
@@ -192,11 +194,27 @@ class Settings(_Group):
     team: Literal["red", "blue"] = Field("blue", description="which side of the arena we play")
     backend: Literal["pybullet", "franka"] = Field("pybullet", description="robot backend")
     seed: int = Field(0, ge=0, le=2**31 - 1, description="[1] arena randomisation seed")
-    match: MatchSettings = Field(default_factory=MatchSettings)
-    arena: ArenaSettings = Field(default_factory=ArenaSettings)
-    robot: RobotSettings = Field(default_factory=RobotSettings)
-    offsets: OffsetSettings = Field(default_factory=OffsetSettings)
-    tolerances: ToleranceSettings = Field(default_factory=ToleranceSettings)
-    strategy: StrategySettings = Field(default_factory=StrategySettings)
-    sim: SimSettings = Field(default_factory=SimSettings)
-    safety: SafetySettings = Field(default_factory=SafetySettings)
+    match: MatchSettings = Field(
+        default_factory=MatchSettings, description="match timing"
+    )
+    arena: ArenaSettings = Field(
+        default_factory=ArenaSettings, description="arena geometry and randomisation (DESIGN section 1)"
+    )
+    robot: RobotSettings = Field(
+        default_factory=RobotSettings, description="fractions of the Panda's limits (DESIGN section 2) and gripper commands"
+    )
+    offsets: OffsetSettings = Field(
+        default_factory=OffsetSettings, description="grasp, place and camera offsets"
+    )
+    tolerances: ToleranceSettings = Field(
+        default_factory=ToleranceSettings, description="IK and grasp-check tolerances"
+    )
+    strategy: StrategySettings = Field(
+        default_factory=StrategySettings, description="the strategy and its parameters"
+    )
+    sim: SimSettings = Field(
+        default_factory=SimSettings, description="PyBullet backend: physics, window and camera"
+    )
+    safety: SafetySettings = Field(
+        default_factory=SafetySettings, description="limits every command is checked against"
+    )
