@@ -71,3 +71,220 @@ def within_limits(q, margin: float = 0.0) -> bool:
     """True when every joint is inside its limits by at least margin [rad]."""
     q = np.asarray(q, dtype=float)
     return bool(np.all(q >= panda.Q_MIN + margin) and np.all(q <= panda.Q_MAX - margin))
+
+
+# --- Jacobian and inverse kinematics -------------------------------------------------------
+# The inner loops use plain Python floats: at 7 joints numpy's per-call overhead dominates.
+
+_TWO_PI = 2.0 * math.pi
+_D1, _D3, _D5 = panda.DH_D[0], panda.DH_D[2], panda.DH_D[4]  # [m]
+_A4, _A7 = panda.DH_A[3], panda.DH_A[6]  # [m]
+_D_7_TCP = panda.FLANGE_D + panda.TCP_D  # [m] frame 7 origin to the TCP along z7
+_L_SE = math.hypot(_A4, _D3)  # [m] shoulder to elbow (joint 4 origin)
+_L_EW = math.hypot(_A4, _D5)  # [m] elbow to wrist (joints 5/6 origin)
+_Q4_PHI = math.atan2(_A4 * (_D3 + _D5), _D3 * _D5 - _A4 * _A4)  # [rad] elbow-triangle offset
+_LO = tuple(float(v) for v in panda.Q_MIN)
+_HI = tuple(float(v) for v in panda.Q_MAX)
+Q7_STEP = 0.1  # [rad] coarsest spacing of the q7 search (then halves, then quarters)
+
+
+_DH = tuple(
+    (math.cos(al), math.sin(al), a, d) for al, a, d in zip(panda.DH_ALPHA, panda.DH_A, panda.DH_D)
+)
+_CH, _SH = math.cos(panda.HAND_YAW), math.sin(panda.HAND_YAW)
+
+
+def _chain(q) -> tuple[list, list, tuple, tuple]:
+    """Joint origins and z axes 1..7, the TCP position and row-major rotation, as float tuples."""
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
+    px = py = pz = 0.0
+    origins, axes = [], []
+    for (ca, sa, a, d), qi in zip(_DH, q):
+        cq, sq = math.cos(qi), math.sin(qi)
+        # this joint's transform RotX(alpha) TransX(a) RotZ(q) TransZ(d), in the previous frame
+        ty, tz = -d * sa, d * ca
+        px, py, pz = px + r00 * a + r01 * ty + r02 * tz, py + r10 * a + r11 * ty + r12 * tz, pz + r20 * a + r21 * ty + r22 * tz
+        u, v = sq * ca, sq * sa
+        w, s = cq * ca, cq * sa
+        r00, r01, r02 = r00 * cq + r01 * u + r02 * v, -r00 * sq + r01 * w + r02 * s, -r01 * sa + r02 * ca
+        r10, r11, r12 = r10 * cq + r11 * u + r12 * v, -r10 * sq + r11 * w + r12 * s, -r11 * sa + r12 * ca
+        r20, r21, r22 = r20 * cq + r21 * u + r22 * v, -r20 * sq + r21 * w + r22 * s, -r21 * sa + r22 * ca
+        origins.append((px, py, pz))
+        axes.append((r02, r12, r22))
+    p_tcp = (px + _D_7_TCP * r02, py + _D_7_TCP * r12, pz + _D_7_TCP * r22)
+    r_tcp = (
+        r00 * _CH + r01 * _SH, -r00 * _SH + r01 * _CH, r02,
+        r10 * _CH + r11 * _SH, -r10 * _SH + r11 * _CH, r12,
+        r20 * _CH + r21 * _SH, -r20 * _SH + r21 * _CH, r22,
+    )  # fmt: skip
+    return origins, axes, p_tcp, r_tcp
+
+
+def jacobian(q) -> np.ndarray:
+    """Geometric Jacobian of the TCP in the base frame, (6, 7): linear rows first [m/rad], then angular."""
+    origins, axes, (px, py, pz), _ = _chain([float(v) for v in q])
+    cols = []
+    for (zx, zy, zz), (ox, oy, oz) in zip(axes, origins):
+        dx, dy, dz = px - ox, py - oy, pz - oz
+        cols.append((zy * dz - zz * dy, zz * dx - zx * dz, zx * dy - zy * dx, zx, zy, zz))
+    return np.array(cols).T
+
+
+def pose_error(T_a, T_b) -> tuple[float, float]:
+    """Distance [m] and rotation angle [rad] between two poses (4, 4)."""
+    T_a, T_b = np.asarray(T_a, dtype=float), np.asarray(T_b, dtype=float)
+    dp = float(np.linalg.norm(T_a[:3, 3] - T_b[:3, 3]))
+    c = (float(np.trace(T_a[:3, :3].T @ T_b[:3, :3])) - 1.0) / 2.0
+    return dp, math.acos(max(-1.0, min(1.0, c)))
+
+
+def _frame7(target) -> tuple:
+    """Axes x7, y7, z7 and the origin of joint 7's frame for a TCP target (4, 4), as float tuples."""
+    T = np.asarray(target, dtype=float)
+    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+        raise IKError(f"target must be a finite (4, 4) pose, got shape {T.shape}")
+    (r00, r01, r02, px), (r10, r11, r12, py), (r20, r21, r22, pz), _ = T.tolist()
+    # R_0_7 = R_0_tcp RotZ(-HAND_YAW): x7 = c x_tcp - s y_tcp, y7 = s x_tcp + c y_tcp
+    x7 = (_CH * r00 - _SH * r01, _CH * r10 - _SH * r11, _CH * r20 - _SH * r21)
+    y7 = (_SH * r00 + _CH * r01, _SH * r10 + _CH * r11, _SH * r20 + _CH * r21)
+    o7 = (px - _D_7_TCP * r02, py - _D_7_TCP * r12, pz - _D_7_TCP * r22)
+    return x7, y7, (r02, r12, r22), o7
+
+
+def _solve_q7(f7, q7: float, q1_hint: float, lo=_LO, hi=_HI) -> list[list[float]]:
+    """Closed-form solutions (up to 8) for frame 7 f7 and a fixed q7, inside [lo, hi] [rad].
+
+    q7 fixes joint 6's frame, so the wrist point W; |W - shoulder| fixes q4 (two roots);
+    the forearm's component along W - shoulder fixes q6 (two roots), hence joint 5's axis and
+    frames 4 and 3; the upper arm's direction fixes q1, q2 (two roots), then q3 and q5.
+    """
+    (x7x, x7y, x7z), (y7x, y7y, y7z), _, (ox, oy, oz) = f7
+    c7, s7 = math.cos(q7), math.sin(q7)
+    x6x, x6y, x6z = c7 * x7x - s7 * y7x, c7 * x7y - s7 * y7y, c7 * x7z - s7 * y7z
+    z6x, z6y, z6z = s7 * x7x + c7 * y7x, s7 * x7y + c7 * y7y, s7 * x7z + c7 * y7z
+    y6x, y6y, y6z = z6y * x6z - z6z * x6y, z6z * x6x - z6x * x6z, z6x * x6y - z6y * x6x
+    dx, dy, dz = ox - _A7 * x6x, oy - _A7 * x6y, oz - _A7 * x6z - _D1  # shoulder -> wrist
+    k4 = (dx * dx + dy * dy + dz * dz - _L_SE**2 - _L_EW**2) / (2.0 * _L_SE * _L_EW)
+    if not -1.0 <= k4 <= 1.0:
+        return []
+    a6, b6 = x6x * dx + x6y * dy + x6z * dz, y6x * dx + y6y * dy + y6z * dz
+    r6, psi6, acos4 = math.hypot(a6, b6), math.atan2(a6, b6), math.acos(k4)
+    out = []
+    for q4 in (-_Q4_PHI - acos4, -_Q4_PHI + acos4):
+        if not lo[3] <= q4 <= hi[3]:
+            continue
+        c4, s4 = math.cos(q4), math.sin(q4)
+        v = _D5 + _D3 * c4 - _A4 * s4  # shoulder -> wrist along the forearm (y4 = z5)
+        if r6 < 1e-12 or abs(v) > r6:
+            continue
+        acos6 = math.acos(v / r6)
+        for q6 in (psi6 + acos6, psi6 - acos6):
+            q6 = (q6 - _LO[5]) % _TWO_PI + _LO[5]
+            if not lo[5] <= q6 <= hi[5]:
+                continue
+            c6, s6 = math.cos(q6), math.sin(q6)
+            z5x, z5y, z5z = s6 * x6x + c6 * y6x, s6 * x6y + c6 * y6y, s6 * x6z + c6 * y6z
+            nx, ny, nz = z5y * dz - z5z * dy, z5z * dx - z5x * dz, z5x * dy - z5y * dx
+            nn = math.sqrt(nx * nx + ny * ny + nz * nz)  # = |u| >= 0.022 m within q4's limits
+            if nn < 1e-12:
+                continue
+            z4x, z4y, z4z = nx / nn, ny / nn, nz / nn
+            x4x, x4y, x4z = z5y * z4z - z5z * z4y, z5z * z4x - z5x * z4z, z5x * z4y - z5y * z4x
+            x5x, x5y, x5z = z5y * z6z - z5z * z6y, z5z * z6x - z5x * z6z, z5x * z6y - z5y * z6x
+            q5 = math.atan2(-(x5x * z4x + x5y * z4y + x5z * z4z), x5x * x4x + x5y * x4y + x5z * x4z)
+            if not lo[4] <= q5 <= hi[4]:
+                continue
+            x3x, x3y, x3z = c4 * x4x - s4 * z5x, c4 * x4y - s4 * z5y, c4 * x4z - s4 * z5z
+            z3x, z3y, z3z = s4 * x4x + c4 * z5x, s4 * x4y + c4 * z5y, s4 * x4z + c4 * z5z
+            h = math.hypot(z3x, z3y)
+            if h < 1e-9:  # upper arm vertical: q1 and q3 turn about one axis, keep the hint's q1
+                shoulders = ((q1_hint, math.atan2(h, z3z)),)
+            else:
+                q1 = math.atan2(z3y, z3x)
+                shoulders = ((q1, math.atan2(h, z3z)), (q1 - math.copysign(math.pi, q1), -math.atan2(h, z3z)))
+            for q1, q2 in shoulders:
+                if not (lo[0] <= q1 <= hi[0] and lo[1] <= q2 <= hi[1]):
+                    continue
+                c1, s1, c2, s2 = math.cos(q1), math.sin(q1), math.cos(q2), math.sin(q2)
+                # q3: x3 measured in frame 2 (x2 = (c1 c2, s1 c2, -s2), z2 = (-s1, c1, 0))
+                q3 = math.atan2(-s1 * x3x + c1 * x3y, c1 * c2 * x3x + s1 * c2 * x3y - s2 * x3z)
+                if lo[2] <= q3 <= hi[2]:
+                    out.append([q1, q2, q3, q4, q5, q6, q7])
+    return out
+
+
+def inverse_all(target, q7: float, *, margin: float = 0.0, q1_hint: float = 0.0) -> list[np.ndarray]:
+    """Every closed-form solution within the limits (shrunk by margin [rad]) for a fixed q7 [rad]."""
+    lo, hi = [v + margin for v in _LO], [v - margin for v in _HI]
+    return [np.array(q) for q in _solve_q7(_frame7(target), float(q7), q1_hint, lo, hi)]
+
+
+def _newton(target, q: np.ndarray, steps: int) -> np.ndarray:
+    """A few damped least-squares steps towards the target pose (polish near singularities)."""
+    T = np.asarray(target, dtype=float)
+    for _ in range(steps):
+        F = forward(q)
+        dR = T[:3, :3] @ F[:3, :3].T
+        w = 0.5 * np.array([dR[2, 1] - dR[1, 2], dR[0, 2] - dR[2, 0], dR[1, 0] - dR[0, 1]])
+        e = np.concatenate([T[:3, 3] - F[:3, 3], w])
+        J = jacobian(q)
+        q = q + J.T @ np.linalg.solve(J @ J.T + 1e-9 * np.eye(6), e)
+    return q
+
+
+def _q7_order(q7_0: float, lo: float, hi: float):
+    """q7 values [rad] to try: the seed's, then grids outward from it, each finer than the last."""
+    yield q7_0
+    n = int(max(q7_0 - lo, hi - q7_0) / Q7_STEP) + 1
+    for offsets in ((0.0,), (0.5,), (0.25, 0.75)):
+        for k in range(n + 1):
+            for f in offsets:
+                for q7 in (q7_0 + (k + f) * Q7_STEP, q7_0 - (k + f) * Q7_STEP):
+                    if (k or f) and lo <= q7 <= hi:
+                        yield q7
+
+
+def _residual(q, T) -> tuple[float, float]:
+    """Position [m] and rotation [rad] error of forward(q) against the target T."""
+    _, _, p, r = _chain(q)
+    t = T.tolist()
+    dp = math.dist(p, (t[0][3], t[1][3], t[2][3]))
+    tr = sum(r[3 * i + j] * t[i][j] for i in range(3) for j in range(3))
+    return dp, math.acos(max(-1.0, min(1.0, 0.5 * (tr - 1.0))))
+
+
+def inverse(target, seed, *, margin: float = 0.0, pos_tol: float = 1e-4, rot_tol: float = 1e-3) -> np.ndarray:
+    """Joint angles (7,) [rad] within the limits (shrunk by margin) reaching the TCP pose target.
+
+    Closed form with q7 as the free parameter, tried first at the seed's q7, then on grids
+    outward from it (spacing Q7_STEP, then halves and quarters); at the first q7 with a valid
+    solution, the one nearest the seed wins. Raises IKError with the reason when no solution
+    within the limits reaches the target within pos_tol [m] and rot_tol [rad].
+    """
+    f7 = _frame7(target)
+    T = np.asarray(target, dtype=float)
+    seed = [float(v) for v in seed]
+    lo, hi = [v + margin for v in _LO], [v - margin for v in _HI]
+    if any(a > b for a, b in zip(lo, hi)):
+        raise IKError(f"margin {margin} rad leaves no joint range")
+    reach = math.dist(f7[3], (0.0, 0.0, _D1)) - _A7
+    if reach > _L_SE + _L_EW:
+        raise IKError(
+            f"target too far: its wrist is {reach:.3f} m from the shoulder, the arm reaches {_L_SE + _L_EW:.3f} m"
+        )
+    rejected = 0
+    for q7 in _q7_order(min(max(seed[6], lo[6]), hi[6]), lo[6], hi[6]):
+        valid = _solve_q7(f7, q7, seed[0], lo, hi)
+        if not valid:
+            continue
+        q = min(valid, key=lambda s: sum((a - b) ** 2 for a, b in zip(s, seed)))
+        dp, dr = _residual(q, T)
+        if dp > pos_tol or dr > rot_tol:  # near a singularity: polish, then re-check
+            q = _newton(T, np.array(q), 3)
+            dp, dr = _residual(q, T)
+            if dp > pos_tol or dr > rot_tol or not within_limits(q, margin):
+                rejected += 1
+                continue
+        return np.array(q)
+    why = f"{rejected} near-singular solutions missed the tolerance" if rejected else "none within the joint limits"
+    raise IKError(f"no q7 in [{lo[6]:.3f}, {hi[6]:.3f}] rad gives a solution: {why} (margin {margin} rad)")
