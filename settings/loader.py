@@ -167,7 +167,9 @@ def _parse_override(item: str) -> tuple[tuple[str, ...], Any]:
 def _split_dotted(key: str, label: str) -> tuple[str, ...]:
     parts = tuple(key.split("."))
     if not all(parts):
-        raise SettingsError([f"settings: {label}: bad key {key!r} (expected e.g. match.duration_s)"])
+        raise SettingsError(
+            [f"settings: {label}: bad key {key!r} (expected e.g. match.duration_s)"]
+        )
     return parts
 
 

@@ -194,14 +194,14 @@ class Settings(_Group):
     team: Literal["red", "blue"] = Field("blue", description="which side of the arena we play")
     backend: Literal["pybullet", "franka"] = Field("pybullet", description="robot backend")
     seed: int = Field(0, ge=0, le=2**31 - 1, description="[1] arena randomisation seed")
-    match: MatchSettings = Field(
-        default_factory=MatchSettings, description="match timing"
-    )
+    match: MatchSettings = Field(default_factory=MatchSettings, description="match timing")
     arena: ArenaSettings = Field(
-        default_factory=ArenaSettings, description="arena geometry and randomisation (DESIGN section 1)"
+        default_factory=ArenaSettings,
+        description="arena geometry and randomisation (DESIGN section 1)",
     )
     robot: RobotSettings = Field(
-        default_factory=RobotSettings, description="fractions of the Panda's limits (DESIGN section 2) and gripper commands"
+        default_factory=RobotSettings,
+        description="fractions of the Panda's limits (DESIGN section 2) and gripper commands",
     )
     offsets: OffsetSettings = Field(
         default_factory=OffsetSettings, description="grasp, place and camera offsets"

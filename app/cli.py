@@ -1,0 +1,278 @@
+"""The command line: `python -m app [options]` plays a match; `settings`, `diagram`, `eval`.
+
+Settings are loaded here, once, and the typed `Settings` is passed down. Every bad input ends
+in one stderr line starting `error: ` and exit code 2, with nothing written: report and output
+files are written only at the end, atomically (`write_json_atomic`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any, NoReturn, get_args
+
+from settings import Settings, SettingsError, json_schema, load_settings, to_json, to_toml
+
+EXIT_OK = 0
+EXIT_USAGE = 2  # bad input, or a command that is not built yet
+EXIT_INTERRUPTED = 130
+
+DIAGRAM_FORMATS = ("mermaid", "dot", "svg", "png")
+COMMANDS = ("settings", "diagram", "eval")
+# Option dests that feed the settings (see settings.CLI_OPTIONS), plus the files around them.
+SETTINGS_OPTIONS = ("team", "seed", "backend", "gui", "duration", "strategy")
+COMMON_OPTIONS = SETTINGS_OPTIONS + ("config", "overrides", "report")
+
+
+class UsageError(Exception):
+    """Bad command-line input found after parsing; its text is the one-line message."""
+
+
+# --- entry ----------------------------------------------------------------------------------
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Parse, load the settings once, dispatch; returns the exit code."""
+    try:
+        args = build_parser().parse_args(argv)
+        return _dispatch(args)
+    except (SettingsError, UsageError) as exc:
+        return _fail(str(exc))
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except BrokenPipeError:  # e.g. `python -m app settings | head`: the reader left
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return EXIT_OK
+
+
+def _dispatch(args: argparse.Namespace) -> int:
+    command = args.command
+    if command == "diagram":
+        _reject(args, COMMON_OPTIONS, "diagram")
+        out = _output_path(args.out, "--out") if args.out else None
+        return run_diagram(args.format, out)
+    if command == "settings":
+        _reject(args, ("report",), "settings")
+        settings = _load(args)
+        if args.schema:
+            text = json.dumps(json_schema(), indent=2) + "\n"
+        else:
+            text = to_json(settings) if args.format == "json" else to_toml(settings)
+        sys.stdout.write(text)
+        return EXIT_OK
+    if command == "eval":
+        _reject(args, ("seed", "report"), "eval (use --seeds A:B and --out FILE)")
+        out = _output_path(args.out, "--out")
+        settings = _load(args)
+        return run_eval(settings, args.seeds, args.workers, out)
+    report = _output_path(args.report, "--report") if _given(args, "report") else None
+    return run_match(_load(args), report)
+
+
+def _load(args: argparse.Namespace) -> Settings:
+    config = getattr(args, "config", None)
+    overrides = getattr(args, "overrides", None) or []
+    cli = {name: getattr(args, name, None) for name in SETTINGS_OPTIONS}
+    return load_settings(config, overrides, cli=cli)
+
+
+# --- the commands (the lead wires each to its implementation with a one-line change) ----------
+
+
+def run_match(settings: Settings, report_path: Path | None) -> int:
+    """Play one match; write the run report to `report_path` (atomically) when given."""
+    # wiring: from app.match import run_match as impl; return impl(settings, report_path)
+    return _not_built(
+        "the match",
+        f"settings valid: team {settings.team}, seed {settings.seed}, backend {settings.backend}",
+    )
+
+
+def run_diagram(fmt: str, out: Path | None) -> int:
+    """Export the state diagram as `fmt` to `out` (stdout when None)."""
+    # wiring: from states.diagram import run_diagram as impl; return impl(fmt, out)
+    return _not_built("the state diagram export", f"format {fmt}")
+
+
+def run_eval(settings: Settings, seeds: range, workers: int, out: Path) -> int:
+    """Play one match per seed in `workers` processes; write the eval JSON to `out`."""
+    # wiring: from app.eval import run_eval as impl; return impl(settings, seeds, workers, out)
+    return _not_built(
+        "eval",
+        f"settings valid: team {settings.team}, seeds {seeds.start}:{seeds.stop}, "
+        f"workers {workers}",
+    )
+
+
+def _not_built(what: str, details: str) -> int:
+    print(f"{what} is not built yet ({details})", file=sys.stderr)
+    return EXIT_USAGE
+
+
+# --- output files ---------------------------------------------------------------------------
+
+
+def write_json_atomic(path: Path | str, obj: Any) -> None:
+    """Write `obj` as strict JSON to `path` all at once: a temp file in the same folder, then
+    os.replace. numpy scalars and arrays, tuples, Paths and pydantic models are converted;
+    non-finite floats become null. Readers never see a half-written file."""
+    path = Path(path)
+    text = json.dumps(_jsonable(obj), indent=2, allow_nan=False) + "\n"
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent or ".")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _jsonable(obj: Any) -> Any:
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if obj is None or isinstance(obj, (str, int, bool)):
+        return obj
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, Path):
+        return str(obj)
+    if hasattr(obj, "model_dump"):
+        return _jsonable(obj.model_dump(mode="json"))
+    if hasattr(obj, "tolist"):  # numpy arrays and scalars
+        return _jsonable(obj.tolist())
+    raise TypeError(f"cannot write {type(obj).__name__} as JSON")
+
+
+def _output_path(value: str, flag: str) -> Path:
+    """A file we will write at the end: its folder must exist now, so nothing fails late."""
+    path = Path(value)
+    if path.is_dir():
+        raise UsageError(f"{flag} {value!r}: is a folder, expected a file name")
+    folder = path.parent
+    if not folder.is_dir():
+        raise UsageError(f"{flag} {value!r}: folder '{folder}' does not exist")
+    if not os.access(folder, os.W_OK):
+        raise UsageError(f"{flag} {value!r}: folder '{folder}' is not writable")
+    return path
+
+
+# --- parsing --------------------------------------------------------------------------------
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors: `error: <message>` and exit code 2."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(EXIT_USAGE, f"error: {_one_line(message)} (see {self.prog} --help)\n")
+
+
+def parse_seeds(text: str) -> range:
+    """'A:B' -> range(A, B): seeds A up to B-1, with 0 <= A < B."""
+    start, sep, stop = text.partition(":")
+    try:
+        if not sep:
+            raise ValueError
+        a, b = int(start), int(stop)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected A:B (e.g. 0:20), got {text!r}") from None
+    if not 0 <= a < b:
+        raise argparse.ArgumentTypeError(f"{text!r}: need 0 <= A < B (seeds A to B-1)")
+    return range(a, b)
+
+
+def _workers(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {n}")
+    return n
+
+
+def _choices(field: str) -> tuple[str, ...]:
+    return get_args(Settings.model_fields[field].annotation)
+
+
+def _add_common(parser: argparse.ArgumentParser, skip: Sequence[str] = ()) -> None:
+    """The options that feed the settings; all default to 'not given' (argparse.SUPPRESS), so
+    the same option may stand before or after the command name."""
+    g = parser.add_argument_group("match options (override --config, APP_* and --set)")
+    q = argparse.SUPPRESS
+    g.add_argument("--team", choices=_choices("team"), default=q, help="which side we play")
+    if "seed" not in skip:
+        g.add_argument("--seed", type=int, metavar="N", default=q, help="arena seed")
+    g.add_argument("--backend", choices=_choices("backend"), default=q, help="robot backend")
+    g.add_argument("--gui", action="store_true", default=q, help="open the PyBullet window")
+    g.add_argument("--duration", type=float, metavar="S", default=q, help="match length [s]")
+    g.add_argument("--strategy", metavar="NAME", default=q, help="strategy name")
+    s = parser.add_argument_group("settings sources (later wins)")
+    s.add_argument("--config", metavar="FILE", default=q, help="TOML settings file")
+    s.add_argument("--set", dest="overrides", action="append", metavar="dotted.key=value",
+                   default=q, help="override one setting (repeatable); value parsed as TOML")
+    if "report" not in skip:
+        parser.add_argument("--report", metavar="FILE", default=q,
+                            help="write the run report (JSON) here at the end")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The whole command line; `command` is None for a match."""
+    parser = _Parser(
+        prog="python -m app",
+        description="Play the MEAM 5200 pick-and-place match with a (simulated) Franka Panda. "
+                    "Settings: defaults < --config FILE < APP_* env (nested with __) "
+                    "< --set < options.",
+    )
+    _add_common(parser)
+    sub = parser.add_subparsers(dest="command", metavar="{settings,diagram,eval}",
+                                parser_class=_Parser)
+    p = sub.add_parser("settings", help="print the effective settings or their JSON schema")
+    p.add_argument("--format", choices=("toml", "json"), default="toml")
+    p.add_argument("--schema", action="store_true", help="print the JSON schema instead")
+    _add_common(p, skip=("report",))
+    p = sub.add_parser("diagram", help="export the state diagram")
+    p.add_argument("--format", choices=DIAGRAM_FORMATS, default="mermaid")
+    p.add_argument("--out", metavar="FILE", help="write here instead of standard output")
+    p = sub.add_parser("eval", help="play many seeds and write the aggregate")
+    p.add_argument("--seeds", type=parse_seeds, required=True, metavar="A:B",
+                   help="seeds A to B-1")
+    p.add_argument("--workers", type=_workers, default=1, metavar="N", help="processes (>= 1)")
+    p.add_argument("--out", metavar="FILE", required=True, help="eval JSON (written at the end)")
+    _add_common(p, skip=("seed", "report"))
+    return parser
+
+
+def _given(args: argparse.Namespace, name: str) -> bool:
+    return getattr(args, name, None) is not None
+
+
+def _reject(args: argparse.Namespace, names: Sequence[str], command: str) -> None:
+    """Options given before a command that does not use them are errors, not silently dropped."""
+    for name in names:
+        if _given(args, name):
+            flag = "--set" if name == "overrides" else f"--{name}"
+            raise UsageError(f"{flag} does not apply to {command}")
+
+
+def _fail(message: str) -> int:
+    print(f"error: {_one_line(message)}", file=sys.stderr)
+    return EXIT_USAGE
+
+
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split())
