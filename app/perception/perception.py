@@ -1,0 +1,131 @@
+"""Perception: camera frames in, block detections out (the course's ObjectDetector, fused).
+
+`update(frame)` detects the tags, estimates every block seen in the frame and returns those
+raw per-frame detections; it also feeds the block's track and, for blocks on the turntable,
+the turntable tracker. `blocks(now)` returns the fused, confirmed blocks: seen in at least
+`min_frames` agreeing frames and inside one of the arena's regions (others are ghosts, or in
+the gripper, and are not acted on). Poses are in the robot base frame; a block's frame is the
+one its tags define (tags.T_block_tag), so faces keep their meaning; `canonical_pose` gives
+the symmetric twin with z up when only the cube's shape matters.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import defaultdict
+
+import numpy as np
+
+from app.perception.detect import TagDetector
+from app.perception.fuse import BlockEstimate, BlockTrack, estimate_block
+from app.perception.regions import Regions
+from app.perception.turntable import TurntableTracker
+from app.robot import CameraFrame
+from app.tags import DYNAMIC_BLOCKS, block_name
+from settings.model import ArenaSettings
+from states.blackboard import Detection
+
+GHOST_Z_TOL = 0.03  # [m] a block centre this far below / above a region's resting heights is out
+CONFIDENCE_PX = 1.5  # [px] reprojection error at which confidence drops to exp(-1)
+MAX_BLOCK = 15  # [1] highest block number in the arena (tags with larger ids are ignored)
+
+
+def _confidence(est: BlockEstimate, frames: int, in_region: bool) -> float:
+    c = (1.0 - 0.5**frames) * math.exp(-((est.rms_px / CONFIDENCE_PX) ** 2))
+    return float(c if in_region else 0.5 * c)
+
+
+class Perception:
+    """Tag detection, per-block fusion over frames, and the turntable tracker, for one team."""
+
+    def __init__(self, arena: ArenaSettings, team: str, refine: str = "subpix"):
+        self.arena = arena
+        self.team = team
+        self.regions = Regions(arena, team)
+        self.detector = TagDetector(arena.tag_size, arena.block_size, refine)
+        self.turntable = TurntableTracker(self.regions.turntable_centre, arena.turntable_speed)
+        self._tracks: dict[int, BlockTrack] = {}
+
+    # --- per frame ---------------------------------------------------------------------------
+    def estimate(self, frame: CameraFrame) -> list[BlockEstimate]:
+        """This frame's block estimates, no state changed."""
+        by_block = defaultdict(list)
+        for o in self.detector.detect(frame):
+            if o.block <= MAX_BLOCK:
+                by_block[o.block].append(o)
+        return [estimate_block(obs, self.regions, self.arena.tag_size, self.arena.block_size)
+                for _, obs in sorted(by_block.items())]
+
+    def update(self, frame: CameraFrame) -> list[Detection]:
+        """Detect the blocks in a frame, add them to their tracks; returns this frame's raw ones."""
+        out = []
+        for est in self.estimate(frame):
+            track = self._tracks.setdefault(est.block, BlockTrack(est.block))
+            if est.t < track.last_t:
+                continue  # frames out of order: keep the track in time order
+            track.add(est)
+            name = block_name(est.block)
+            p = est.T_base_block[:3, 3]
+            if self.regions.on_turntable(p) and est.resting:
+                self.turntable.add(name, est.t, est.T_base_block)
+            in_region = self.regions.locate(p, GHOST_Z_TOL) is not None
+            out.append(self._detection(est, 1, in_region))
+        return out
+
+    # --- fused -------------------------------------------------------------------------------
+    def _rotating(self, T: np.ndarray):
+        if self.regions.on_turntable(T[:3, 3]):
+            return self.regions.turntable_centre, self.turntable.omega
+        return None
+
+    def _detection(self, est: BlockEstimate, frames: int, in_region: bool) -> Detection:
+        return Detection(
+            name=block_name(est.block), block=est.block,
+            kind="dynamic" if est.block in DYNAMIC_BLOCKS else "static",
+            T_base_block=est.T_base_block, t=est.t, tags=est.tags, frames=frames,
+            confidence=_confidence(est, frames, in_region),
+        )
+
+    def track(self, name: str) -> Detection | None:
+        """The fused estimate of one block (confirmed or not), at its newest frame's time."""
+        for block, tr in self._tracks.items():
+            if block_name(block) == name:
+                f = tr.fused(tr.last_t, self._rotating)
+                if f is None:
+                    return None
+                est, frames = f
+                in_region = self.regions.locate(est.T_base_block[:3, 3], GHOST_Z_TOL) is not None
+                return self._detection(est, frames, in_region)
+        return None
+
+    def blocks(self, now: float | None = None, min_frames: int = 2,
+               max_age: float = math.inf) -> dict[str, Detection]:
+        """Confirmed blocks by name: >= min_frames agreeing frames, inside a region, and (with
+        `now` [s]) seen within max_age [s]. Poses at each block's newest frame; use
+        `predict` for a turntable block's pose at another time."""
+        out = {}
+        for block, tr in self._tracks.items():
+            if now is not None and now - tr.last_t > max_age:
+                continue
+            d = self.track(block_name(block))
+            if d is None or d.frames < min_frames:
+                continue
+            if self.regions.locate(d.T_base_block[:3, 3], GHOST_Z_TOL) is None:
+                continue
+            out[d.name] = d
+        return out
+
+    def predict(self, name: str, t: float) -> tuple[np.ndarray, float]:
+        """(T_base_block at time t, 1-sigma [m]) of a turntable block (TurntableTracker)."""
+        return self.turntable.predict(name, t)
+
+    def forget(self, name: str) -> None:
+        """Drop everything known about a block (it was picked, or its estimate is doubted)."""
+        for block in [b for b in self._tracks if block_name(b) == name]:
+            del self._tracks[block]
+        self.turntable.forget(name)
+
+    def reset(self) -> None:
+        self._tracks.clear()
+        for name in self.turntable.names:
+            self.turntable.forget(name)
