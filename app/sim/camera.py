@@ -1,0 +1,107 @@
+"""The simulated wrist camera: pinhole intrinsics and PyBullet rendering from an OpenCV pose.
+
+Camera frames use OpenCV axes (x right, y down, z forward). PyBullet's projection takes the
+vertical field of view; the sensor's is horizontal, so it is converted here. TinyRenderer's
+image sits a constant pixel off vertically, hence `CY_OFFSET` (checked by the projection test).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import pkgutil
+
+import numpy as np
+import pybullet as pb
+
+NEAR = 0.1  # [m] clipping planes, DESIGN section 2
+FAR = 8.0  # [m]
+CX_OFFSET = 0.0  # [px] principal point minus W/2
+CY_OFFSET = -1.0  # [px] principal point minus H/2 (TinyRenderer's measured quirk)
+
+log = logging.getLogger(__name__)
+
+
+def vertical_fov_deg(width: int, height: int, hfov_deg: float) -> float:
+    """[deg] vertical field of view of a square-pixel pinhole with horizontal hfov_deg."""
+    return math.degrees(2 * math.atan(math.tan(math.radians(hfov_deg) / 2) * height / width))
+
+
+def intrinsics(width: int, height: int, hfov_deg: float) -> np.ndarray:
+    """(3, 3) K [px] of the rendered images (square pixels)."""
+    f = (width / 2) / math.tan(math.radians(hfov_deg) / 2)
+    return np.array(
+        [[f, 0.0, width / 2 + CX_OFFSET], [0.0, f, height / 2 + CY_OFFSET], [0.0, 0.0, 1.0]]
+    )
+
+
+def project(K: np.ndarray, T_world_camera: np.ndarray, points_world) -> np.ndarray:
+    """(N, 2) pixel coordinates (u right, v down) of world points; NaN behind the camera."""
+    P = np.atleast_2d(np.asarray(points_world, dtype=float))
+    T_cw = np.linalg.inv(T_world_camera)
+    pc = P @ T_cw[:3, :3].T + T_cw[:3, 3]
+    uv = np.full((len(P), 2), np.nan)
+    ok = pc[:, 2] > 1e-9
+    uvw = pc[ok] @ K.T
+    uv[ok] = uvw[:, :2] / uvw[:, 2:3]
+    return uv
+
+
+def view_matrix(T_world_camera: np.ndarray) -> list[float]:
+    """PyBullet's (column-major) view matrix for an OpenCV-axes camera pose."""
+    eye = T_world_camera[:3, 3]
+    forward = T_world_camera[:3, 2]
+    up = -T_world_camera[:3, 1]
+    return list(pb.computeViewMatrix(eye.tolist(), (eye + forward).tolist(), up.tolist()))
+
+
+class Renderer:
+    """Renders frames in one client with TinyRenderer, or EGL when asked and it loads."""
+
+    def __init__(self, client, width: int, height: int, hfov_deg: float, kind: str = "tiny"):
+        self.p = client
+        self.width, self.height = width, height
+        self.K = intrinsics(width, height, hfov_deg)
+        self.projection = list(
+            pb.computeProjectionMatrixFOV(
+                fov=vertical_fov_deg(width, height, hfov_deg), aspect=width / height,
+                nearVal=NEAR, farVal=FAR,
+            )
+        )
+        self.kind = "tiny"
+        self._plugin = -1
+        if kind in ("egl", "auto"):
+            self._plugin = self._load_egl()
+            if self._plugin >= 0:
+                self.kind = "egl"
+            else:
+                log.warning("EGL renderer did not load; falling back to TinyRenderer")
+
+    def _load_egl(self) -> int:
+        try:
+            egl = pkgutil.get_loader("eglRenderer")
+            if egl is None:
+                return -1
+            return int(self.p.loadPlugin(egl.get_filename(), "_eglRendererPlugin"))
+        except Exception as e:  # a missing driver must not end the match
+            log.warning("EGL plugin failed: %s", e)
+            return -1
+
+    def render(self, T_world_camera: np.ndarray) -> np.ndarray:
+        """(H, W, 3) uint8 RGB image seen from T_world_camera (OpenCV axes)."""
+        renderer = pb.ER_BULLET_HARDWARE_OPENGL if self.kind == "egl" else pb.ER_TINY_RENDERER
+        _, _, rgba, _, _ = self.p.getCameraImage(
+            self.width, self.height, viewMatrix=view_matrix(T_world_camera),
+            projectionMatrix=self.projection, renderer=renderer, shadow=0,
+            flags=pb.ER_NO_SEGMENTATION_MASK,
+        )
+        img = np.asarray(rgba, dtype=np.uint8).reshape(self.height, self.width, 4)
+        return np.ascontiguousarray(img[:, :, :3])
+
+    def close(self) -> None:
+        if self._plugin >= 0:
+            try:
+                self.p.unloadPlugin(self._plugin)
+            except pb.error:
+                pass
+            self._plugin = -1

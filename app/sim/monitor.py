@@ -1,0 +1,119 @@
+"""Safety monitor: counts breaches while a match runs (DESIGN section 2).
+
+Three kinds: a commanded configuration outside the joint limits (`joint_limit`), a robot point
+of links 4-7, the hand or the fingers below `safety.floor_z` (`floor`), and a contact of the
+arm with anything but a block in hand (`contact`; the fingers may touch blocks - that is
+grasping - but nothing else). A lasting condition counts once, when it starts.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from app.sim.world import FINGER_JOINTS, SimWorld
+from motion import panda
+
+FLOOR_LINKS = (3, 4, 5, 6, 8, 9, 10)  # PyBullet links: panda_link4-7, hand, fingers
+BASE_LINKS = (-1, 0, 1, 2)  # panda_link0-3: exempt from the floor, may rest on the table
+MAX_EVENTS = 10  # breaches recorded in full; the rest are only counted
+LIMIT_ATOL = 1e-9  # [rad] rounding allowance at the joint limits
+
+
+@dataclass(frozen=True)
+class Breach:
+    t: float  # [s] backend time
+    kind: str  # "joint_limit", "floor", "contact"
+    detail: str
+
+
+class SafetyMonitor:
+    """Watches one team's robot in a SimWorld; the backend calls it at the control rate."""
+
+    def __init__(self, world: SimWorld, team: str, floor_z: float, joint_margin: float = 0.0):
+        self.world = world
+        self.body = world.robots[team]
+        self.floor_z = floor_z  # [m] world z
+        self.margin = joint_margin  # [rad]
+        self.counts = {"joint_limit": 0, "floor": 0, "contact": 0}
+        self.events: list[Breach] = []
+        self._active: set[tuple] = set()
+        self._block_bodies = {b.body for b in world.blocks.values()}
+
+    def _breach(self, t: float, kind: str, detail: str) -> None:
+        self.counts[kind] += 1
+        if len(self.events) < MAX_EVENTS:
+            self.events.append(Breach(t, kind, detail))
+
+    @property
+    def violations(self) -> int:
+        return sum(self.counts.values())
+
+    def check_command(self, q: np.ndarray, t: float) -> bool:
+        """Count a commanded configuration (or (N, 7) batch) outside the limits; True if inside."""
+        q = np.atleast_2d(q)
+        low = np.any(q < panda.Q_MIN + self.margin - LIMIT_ATOL, axis=1)
+        high = np.any(q > panda.Q_MAX - self.margin + LIMIT_ATOL, axis=1)
+        bad = np.flatnonzero(low | high)
+        if len(bad):
+            qb = q[bad[0]]
+            joints = [j + 1 for j in range(7) if not
+                      (panda.Q_MIN[j] + self.margin - LIMIT_ATOL <= qb[j]
+                       <= panda.Q_MAX[j] - self.margin + LIMIT_ATOL)]
+            self._breach(t, "joint_limit", f"{len(bad)} samples outside, first joints {joints}: "
+                                           f"{np.round(qb, 4).tolist()}")
+            return False
+        return True
+
+    def held_blocks(self) -> set[int]:
+        """Block bodies touching both fingers."""
+        p = self.world.p
+        touching = [
+            {c[2] for c in p.getContactPoints(bodyA=self.body, linkIndexA=f)} & self._block_bodies
+            for f in FINGER_JOINTS
+        ]
+        return touching[0] & touching[1]
+
+    def unexpected_contacts(self) -> list[tuple[int, int]]:
+        """(link, body) pairs of the arm touching what it should not, now."""
+        held = self.held_blocks()
+        table = self.world.table
+        out = []
+        for c in self.world.p.getContactPoints(bodyA=self.body):
+            link, other = c[3], c[2]
+            if other in held or (link in BASE_LINKS and other == table):
+                continue
+            if link in FINGER_JOINTS and other in self._block_bodies:
+                continue
+            out.append((link, other))
+        return sorted(set(out))
+
+    def check_state(self, t: float) -> list[tuple[int, int]]:
+        """Check floor and contacts now; returns the unexpected contact pairs."""
+        p = self.world.p
+        active = set()
+        for link in FLOOR_LINKS:
+            z = p.getAABB(self.body, link)[0][2]
+            if z < self.floor_z:
+                key = ("floor", link)
+                active.add(key)
+                if key not in self._active:
+                    self._breach(t, "floor", f"link {link} at z {z:.4f} m < {self.floor_z} m")
+        contacts = self.unexpected_contacts()
+        for link, other in contacts:
+            key = ("contact", link, other)
+            active.add(key)
+            if key not in self._active:
+                self._breach(t, "contact", f"link {link} touches {self.world.names.get(other, other)}")
+        self._active = active
+        return contacts
+
+    def report(self) -> dict:
+        """{"violations": n, "counts": {...}, "events": [first few]} for the run report."""
+        return {
+            "violations": self.violations,
+            "counts": dict(self.counts),
+            "events": [{"t": round(e.t, 3), "kind": e.kind, "detail": e.detail}
+                       for e in self.events],
+        }

@@ -1,0 +1,117 @@
+"""The referee: scores a SimWorld's final state for one team (DESIGN section 3).
+
+A block is supported when it rests on the team's goal platform (touching it, its lowest corner
+at the platform surface, its centre over the platform) or on a supported block (touching it,
+its centre at least half a block higher). Blocks touching a finger do not count, nor anything
+they carry. Points = value x altitude_mm: 10 static, 20 dynamic; altitude_mm is the height of
+the block's centre above the platform surface.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from app.sim import layout
+from app.sim.world import FINGER_JOINTS, SimWorld
+
+VALUES = {"static": 10, "dynamic": 20}  # [points per mm]
+TOUCH_GAP = 2e-3  # [m] surfaces closer than this touch
+SURFACE_TOL = 5e-3  # [m] a block's lowest corner this close to the platform top rests on it
+ALTITUDE_DECIMALS = 0  # altitude_mm in whole millimetres: contact compression (~0.04 mm
+#                        per block) must not cost points a perfect tower deserves
+
+
+@dataclass(frozen=True)
+class ScoredBlock:
+    name: str
+    kind: str  # "static" or "dynamic"
+    altitude_mm: float  # [mm] centre above the goal platform surface
+    points: float  # value x altitude_mm
+
+
+@dataclass(frozen=True)
+class Score:
+    team: str
+    total: int  # [points] rounded sum
+    blocks: list[ScoredBlock] = field(default_factory=list)
+    stacked: dict[str, int] = field(default_factory=dict)  # kind -> count
+    points_by_kind: dict[str, float] = field(default_factory=dict)  # kind -> points
+    max_altitude_mm: float = 0.0  # [mm] the first tie-breaker
+
+    def as_dict(self) -> dict:
+        return {
+            "score": self.total,
+            "blocks": [vars(b) for b in self.blocks],
+            "stacked": dict(self.stacked),
+            "points_by_kind": dict(self.points_by_kind),
+            "max_altitude_mm": self.max_altitude_mm,
+        }
+
+
+def _touch(world: SimWorld, a: int, b: int) -> bool:
+    return len(world.p.getClosestPoints(a, b, TOUCH_GAP)) > 0
+
+
+def gripped_blocks(world: SimWorld) -> set[str]:
+    """Names of blocks touching any finger of any robot."""
+    out = set()
+    for robot in world.robots.values():
+        for finger in FINGER_JOINTS:
+            for b in world.blocks.values():
+                if world.p.getClosestPoints(robot, b.body, TOUCH_GAP, linkIndexA=finger):
+                    out.add(b.name)
+    return out
+
+
+def score(world: SimWorld, team: str) -> Score:
+    """Score `team`'s goal platform in the world's current state."""
+    a = world.arena
+    platform = world.goal_platform[team]
+    cx, cy = layout.goal_platform_xy(a, team)
+    top = a.platform_height
+    half = a.platform_size / 2
+    h = a.block_size / 2
+    poses = world.block_poses()
+    excluded = gripped_blocks(world)
+    corners = np.array([[sx, sy, sz] for sx in (-h, h) for sy in (-h, h) for sz in (-h, h)])
+
+    def lowest(T: np.ndarray) -> float:
+        return float((corners @ T[:3, :3].T + T[:3, 3])[:, 2].min())
+
+    candidates = {n: b for n, b in world.blocks.items() if n not in excluded}
+    supported: set[str] = set()
+    frontier = []
+    for name, b in candidates.items():
+        T = poses[name]
+        over = abs(T[0, 3] - cx) <= half and abs(T[1, 3] - cy) <= half
+        if over and abs(lowest(T) - top) <= SURFACE_TOL and _touch(world, b.body, platform):
+            supported.add(name)
+            frontier.append(name)
+    while frontier:
+        below = frontier.pop()
+        for name, b in candidates.items():
+            if name in supported:
+                continue
+            if poses[name][2, 3] - poses[below][2, 3] >= h and _touch(
+                world, b.body, world.blocks[below].body
+            ):
+                supported.add(name)
+                frontier.append(name)
+
+    scored = []
+    for name in sorted(supported, key=lambda n: poses[n][2, 3]):
+        kind = candidates[name].kind
+        altitude = float(round((poses[name][2, 3] - top) * 1000.0, ALTITUDE_DECIMALS))
+        scored.append(ScoredBlock(name, kind, altitude, VALUES[kind] * altitude))
+    stacked = {k: sum(b.kind == k for b in scored) for k in VALUES}
+    by_kind = {k: round(sum(b.points for b in scored if b.kind == k), 3) for k in VALUES}
+    return Score(
+        team=team,
+        total=int(round(sum(b.points for b in scored))),
+        blocks=scored,
+        stacked=stacked,
+        points_by_kind=by_kind,
+        max_altitude_mm=float(max((b.altitude_mm for b in scored), default=0.0)),
+    )

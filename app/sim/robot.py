@@ -1,0 +1,239 @@
+"""`SimRobot`: the `app.robot.Robot` protocol over a SimWorld's Panda.
+
+Trajectories stream as position targets with velocity feed-forward at realistic torques, the
+targets interpolated at every physics step; deadlines, contacts and the safety monitor are
+checked at the control rate. Backend time starts at 0 at `start()` (or construction).
+
+Compute-time charging (`sim.charge_compute`): the wall time the controller spends between
+backend calls - from the return of one call to the entry of the next - is stepped as physics
+before the next call is served, as the turntable keeps turning on hardware while you think.
+Physics and rendering inside a call are not charged.
+"""
+
+from __future__ import annotations
+
+import functools
+import time as _time
+
+import numpy as np
+import pybullet as pb
+
+from app.robot import CameraFrame, ExecResult, GripperState, JointState, SafetyError
+from app.sim import layout
+from app.sim.camera import Renderer
+from app.sim.monitor import SafetyMonitor
+from app.sim.world import ARM_FORCES, ARM_JOINTS, FINGER_JOINTS, SimWorld
+from motion import kinematics, panda
+from motion.trajectory import Trajectory
+
+START_TOL = 0.05  # [rad] a trajectory must start this close to the measured configuration
+RATE_RTOL = 1e-3  # [1] allowance over the joint velocity limits
+GRIPPER_SETTLE_SPEED = 1e-3  # [m/s] finger speed under which the gripper has settled
+GRIPPER_SETTLE_S = 0.05  # [s] the fingers must stay settled this long
+GRIPPER_MIN_S = 0.05  # [s] before settling may be declared (the motor needs to start)
+FLOOR_CHECK_HZ = 100.0  # [Hz] samples of a trajectory checked against the floor before moving
+MAX_CHARGE_S = 30.0  # [s] one charge is capped: a debugger pause must not end the match
+
+
+def _backend_call(method):
+    """Charge the controller's compute time before the call; restart the meter after it."""
+
+    @functools.wraps(method)
+    def wrapper(self, *args, **kwargs):
+        self._charge()
+        try:
+            return method(self, *args, **kwargs)
+        finally:
+            self._wall_mark = _time.perf_counter()
+
+    return wrapper
+
+
+class SimRobot:
+    """Our team's Panda in `world` (settings.team), implementing app.robot.Robot."""
+
+    def __init__(self, world: SimWorld):
+        s = world.settings
+        self.world = world
+        self.p = world.p
+        self.team = s.team
+        self.body = world.robots[self.team]
+        self.settings = s
+        self.T_world_base = layout.T_world_base(world.arena, self.team)
+        self.control_dt = 1.0 / s.robot.control_hz  # [s]
+        self.substeps = max(1, int(round(s.sim.physics_hz / s.robot.control_hz)))
+        self.monitor = SafetyMonitor(world, self.team, s.safety.floor_z, s.safety.joint_margin)
+        self.renderer = Renderer(world.p, s.sim.camera_width, s.sim.camera_height,
+                                 s.sim.camera_hfov_deg, s.sim.renderer)
+        self.T_ee_camera = panda.T_EE_CAMERA.copy()
+        self.T_ee_camera[:3, 3] += (s.offsets.camera_x, s.offsets.camera_y, s.offsets.camera_z)
+        self.charge_compute = s.sim.charge_compute
+        self.charged_s = 0.0  # [s] backend time charged for controller compute
+        self._finger_force = s.robot.gripper_force
+        self.start()
+
+    # -- clock and charging -----------------------------------------------------------------
+
+    def start(self) -> None:
+        """The start signal: backend time 0 now, compute charging from here."""
+        self._t0_steps = self.world.steps
+        self._wall_mark = _time.perf_counter()
+
+    def _charge(self) -> None:
+        if not self.charge_compute:
+            return
+        spent = min(_time.perf_counter() - self._wall_mark, MAX_CHARGE_S)
+        n = int(spent / self.world.dt)
+        if n > 0:
+            self.charged_s += n * self.world.dt
+            self._step(n)
+
+    def _now(self) -> float:
+        return (self.world.steps - self._t0_steps) * self.world.dt
+
+    def _step(self, n: int) -> None:
+        """Physics steps, the monitor checked once per control period."""
+        for _ in range(n):
+            self.world.step()
+            if (self.world.steps - self._t0_steps) % self.substeps == 0:
+                self.monitor.check_state(self._now())
+
+    @_backend_call
+    def time(self) -> float:
+        return self._now()
+
+    # -- arm --------------------------------------------------------------------------------
+
+    def _q_dq(self) -> tuple[np.ndarray, np.ndarray]:
+        states = self.p.getJointStates(self.body, ARM_JOINTS)
+        return np.array([s[0] for s in states]), np.array([s[1] for s in states])
+
+    @_backend_call
+    def joint_state(self) -> JointState:
+        q, dq = self._q_dq()
+        return JointState(q, dq, self._now())
+
+    def _command(self, q: np.ndarray, dq: np.ndarray) -> None:
+        self.p.setJointMotorControlArray(
+            self.body, ARM_JOINTS, pb.POSITION_CONTROL, targetPositions=q.tolist(),
+            targetVelocities=dq.tolist(), forces=ARM_FORCES.tolist(),
+        )
+
+    def _validate(self, traj: Trajectory) -> None:
+        t = self._now()
+        if not self.monitor.check_command(traj.q, t):
+            raise SafetyError(f"trajectory leaves the joint limits: {self.monitor.events[-1:]}")
+        over = np.abs(traj.dq) > panda.V_MAX * (1 + RATE_RTOL)
+        if over.any():
+            i, j = np.argwhere(over)[0]
+            raise SafetyError(f"sample {i}: joint {j + 1} at {traj.dq[i, j]:.3f} rad/s exceeds "
+                              f"{panda.V_MAX[j]} rad/s")
+        q_now, _ = self._q_dq()
+        gap = np.abs(traj.q[0] - q_now).max()
+        if gap > START_TOL:
+            raise SafetyError(f"trajectory starts {gap:.3f} rad from the measured configuration "
+                              f"(allowed {START_TOL})")
+        stride = max(1, int(round(1.0 / (FLOOR_CHECK_HZ * traj.dt))))
+        floor = self.settings.safety.floor_z
+        for i in list(range(0, len(traj.q), stride)) + [len(traj.q) - 1]:
+            T = kinematics.forward(traj.q[i])
+            tip = T[:3, 3] + T[:3, 2] * panda.FINGERTIP_HALF_LENGTH
+            if min(T[2, 3], tip[2]) + self.T_world_base[2, 3] < floor:
+                raise SafetyError(f"sample {i}: fingertips at z {tip[2]:.4f} m below the floor "
+                                  f"{floor} m")
+
+    @_backend_call
+    def execute(self, trajectory: Trajectory, deadline: float | None = None,
+                stop_on_contact: bool = False) -> ExecResult:
+        self._validate(trajectory)
+        dt = self.world.dt
+        k = 0
+        reason, contacts = "", ()
+        while True:
+            tau = k * dt
+            if tau > trajectory.duration + 1e-12:
+                break
+            now = self._now()
+            if deadline is not None and now >= deadline:
+                reason = "deadline"
+                break
+            q, dq = trajectory.at(tau)
+            self._command(q, dq)
+            self.world.step()
+            k += 1
+            if (self.world.steps - self._t0_steps) % self.substeps == 0:
+                touched = self.monitor.check_state(self._now())
+                if stop_on_contact and touched:
+                    reason = "contact"
+                    contacts = tuple(sorted({self.world.names.get(b, str(b)) for _, b in touched}))
+                    break
+        q_end, _ = self._q_dq()
+        if reason:
+            self._command(q_end, np.zeros(7))  # hold where it stopped
+        else:
+            self._command(trajectory.end, np.zeros(7))
+        return ExecResult(ok=not reason, reason=reason, t=self._now(), q=q_end, contacts=contacts)
+
+    @_backend_call
+    def wait(self, seconds: float) -> None:
+        self._step(max(0, int(round(seconds / self.world.dt))))
+
+    # -- gripper ----------------------------------------------------------------------------
+
+    def _gripper_state(self) -> GripperState:
+        states = self.p.getJointStates(self.body, FINGER_JOINTS)
+        return GripperState(
+            positions=(float(states[0][0]), float(states[1][0])),
+            forces=(abs(float(states[0][3])), abs(float(states[1][3]))),
+            t=self._now(),
+        )
+
+    @_backend_call
+    def gripper_state(self) -> GripperState:
+        return self._gripper_state()
+
+    @_backend_call
+    def gripper(self, width: float, force: float, deadline: float) -> GripperState:
+        """Drive both fingers to width/2 with at most `force` [N] each, at robot.gripper_speed.
+
+        Closing on a block wider than `width` stops at the block and squeezes it with `force`
+        (as the Franka's grasp): command a width below the block's to grasp it.
+        """
+        width = float(np.clip(width, 0.0, panda.GRIPPER_MAX_WIDTH))
+        force = float(np.clip(force, 0.0, 70.0))
+        speed = self.settings.robot.gripper_speed / 2  # [m/s] per finger
+        for j in FINGER_JOINTS:
+            self.p.setJointMotorControl2(self.body, j, pb.POSITION_CONTROL,
+                                         targetPosition=width / 2, force=force, maxVelocity=speed)
+        t_start, settled_since = self._now(), None
+        while self._now() < deadline:
+            self._step(self.substeps)
+            states = self.p.getJointStates(self.body, FINGER_JOINTS)
+            moving = max(abs(s[1]) for s in states) > GRIPPER_SETTLE_SPEED
+            if moving or self._now() - t_start < GRIPPER_MIN_S:
+                settled_since = None
+            elif settled_since is None:
+                settled_since = self._now()
+            elif self._now() - settled_since >= GRIPPER_SETTLE_S:
+                break
+        return self._gripper_state()
+
+    # -- camera -----------------------------------------------------------------------------
+
+    def T_base_camera(self, q: np.ndarray | None = None) -> np.ndarray:
+        """(4, 4) camera pose (OpenCV axes) in the base frame at q (default: measured)."""
+        if q is None:
+            q, _ = self._q_dq()
+        return kinematics.forward(q) @ self.T_ee_camera
+
+    @_backend_call
+    def camera(self) -> CameraFrame:
+        T_base_camera = self.T_base_camera()
+        image = self.renderer.render(self.T_world_base @ T_base_camera)
+        return CameraFrame(image, self.renderer.K.copy(), T_base_camera, self._now())
+
+    def safety_report(self) -> dict:
+        return self.monitor.report()
+
+    def close(self) -> None:
+        self.renderer.close()

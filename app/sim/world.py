@@ -1,0 +1,298 @@
+"""The simulated arena (DESIGN section 1): table, platforms, turntable, blocks and the Pandas.
+
+`SimWorld(settings)` builds everything from the settings and their seed (the same seed gives
+the same arena) and owns the physics clock: `step(n)` advances it, `t` reads it. Ground truth
+(`block_poses`) is for the referee and perception statistics only, never for the controller.
+"""
+
+from __future__ import annotations
+
+import math
+import time as _time
+from dataclasses import dataclass
+
+import numpy as np
+import pybullet as pb
+import pybullet_data
+from pybullet_utils.bullet_client import BulletClient
+
+from app.robot import BackendError
+from app.sim import assets, layout
+from motion import kinematics, panda
+from settings.model import Settings
+
+BLOCK_FRICTION = 0.8  # [1] lateral friction of blocks (NOTES: 0.5-1.0)
+TURNTABLE_FRICTION = 1.0  # [1]
+FINGER_FRICTION = 1.0  # [1]
+SURFACE_FRICTION = 0.8  # [1] table and platforms
+TURNTABLE_FORCE = 500.0  # [N m] motor torque: ample, the disk never lags
+TURNTABLE_DISK_THICKNESS = 0.02  # [m]
+TURNTABLE_DISK_MASS = 5.0  # [kg]
+TABLE_HALF = (1.2, 1.8, 0.02)  # [m] table half extents; its top is the world z = 0
+SETTLE_S = 0.2  # [s] physics after building, before the start signal
+FRAME_ATOL = 1e-4  # [m] URDF link frames vs motion.kinematics at start-up
+FRAME_RTOL = 1e-4  # [1] rotation matrix entries, same check
+ARM_FORCES = np.array([87.0] * 4 + [12.0] * 3)  # [N m] the Panda's joint torque limits
+ARM_JOINTS = tuple(range(7))  # PyBullet joint indices of joints 1-7
+FINGER_JOINTS = (9, 10)
+HAND_LINK = 8  # panda_hand: rotated like the TCP
+FLANGE_LINK = 7  # panda_link8
+FINGER_GEAR_FORCE = 50.0  # [N] gear constraint coupling the fingers (PyBullet ignores mimic)
+COLOURS = {
+    "table": (0.45, 0.35, 0.25, 1.0),
+    "static_platform": (0.25, 0.25, 0.3, 1.0),
+    "goal_platform": (0.2, 0.35, 0.2, 1.0),
+    "pedestal": (0.3, 0.3, 0.3, 1.0),
+    "turntable": (0.35, 0.35, 0.4, 1.0),
+}
+
+
+@dataclass(frozen=True)
+class BlockBody:
+    block: int
+    name: str
+    kind: str
+    body: int  # PyBullet body id
+
+
+class SimWorld:
+    """The arena in one PyBullet client (DIRECT, or GUI with sim.gui)."""
+
+    def __init__(self, settings: Settings, *, opponent: bool = True):
+        """Build the arena; `opponent` adds the other team's Panda, static at its neutral pose."""
+        self.settings = settings
+        self.arena = settings.arena
+        self.dt = 1.0 / settings.sim.physics_hz  # [s]
+        self.steps = 0
+        self.gui = settings.sim.gui
+        self.p = BulletClient(connection_mode=pb.GUI if self.gui else pb.DIRECT)
+        self._wall0 = _time.perf_counter()
+        p = self.p
+        p.setAdditionalSearchPath(pybullet_data.getDataPath())
+        p.setGravity(0, 0, -9.81)
+        p.setPhysicsEngineParameter(
+            fixedTimeStep=self.dt,
+            numSolverIterations=settings.sim.solver_iterations,
+            numSubSteps=0,
+            deterministicOverlappingPairs=1,
+        )
+        if self.gui:
+            p.configureDebugVisualizer(pb.COV_ENABLE_GUI, 0)
+        self.names: dict[int, str] = {}
+        self.table = self._box("table", TABLE_HALF, (0.3, 0.0, -TABLE_HALF[2]), COLOURS["table"])
+        h = self.arena.platform_height / 2
+        half = (self.arena.platform_size / 2, self.arena.platform_size / 2, h)
+        self.static_platform: dict[str, int] = {}
+        self.goal_platform: dict[str, int] = {}
+        for team in layout.TEAMS:
+            x, y = layout.static_platform_xy(self.arena, team)
+            self.static_platform[team] = self._box(
+                f"{team}_static_platform", half, (x, y, h), COLOURS["static_platform"]
+            )
+            x, y = layout.goal_platform_xy(self.arena, team)
+            self.goal_platform[team] = self._box(
+                f"{team}_goal_platform", half, (x, y, h), COLOURS["goal_platform"]
+            )
+        self.turntable = self._turntable()
+        self.robots: dict[str, int] = {}
+        for team in layout.TEAMS:
+            if team == settings.team or opponent:
+                self.robots[team] = self._panda(team)
+        self.blocks: dict[str, BlockBody] = {}
+        for spec in layout.arena_blocks(self.arena, settings.seed):
+            self.blocks[spec.name] = self._block(spec)
+        self.check_kinematics(settings.team)
+        self.step(int(round(SETTLE_S / self.dt)))
+        self.steps = 0  # the match clock starts after set-up
+
+    # -- building ---------------------------------------------------------------------------
+
+    def _box(self, name, half, pos, rgba) -> int:
+        p = self.p
+        col = p.createCollisionShape(pb.GEOM_BOX, halfExtents=half)
+        vis = p.createVisualShape(pb.GEOM_BOX, halfExtents=half, rgbaColor=rgba)
+        body = p.createMultiBody(0, col, vis, basePosition=pos)
+        p.changeDynamics(body, -1, lateralFriction=SURFACE_FRICTION)
+        self.names[body] = name
+        return body
+
+    def _turntable(self) -> int:
+        """A fixed pedestal and a disk on a revolute joint, velocity-driven, never asleep."""
+        p, a = self.p, self.arena
+        t = TURNTABLE_DISK_THICKNESS
+        ped_h = (a.turntable_height - t) / 2
+        ped_col = p.createCollisionShape(pb.GEOM_CYLINDER, radius=0.08, height=2 * ped_h)
+        ped_vis = p.createVisualShape(
+            pb.GEOM_CYLINDER, radius=0.08, length=2 * ped_h, rgbaColor=COLOURS["pedestal"]
+        )
+        disk_col = p.createCollisionShape(pb.GEOM_CYLINDER, radius=a.turntable_radius, height=t)
+        disk_vis = p.createVisualShape(
+            pb.GEOM_CYLINDER, radius=a.turntable_radius, length=t, rgbaColor=COLOURS["turntable"]
+        )
+        body = p.createMultiBody(
+            baseMass=0,
+            baseCollisionShapeIndex=ped_col,
+            baseVisualShapeIndex=ped_vis,
+            basePosition=(0, 0, ped_h),
+            linkMasses=[TURNTABLE_DISK_MASS],
+            linkCollisionShapeIndices=[disk_col],
+            linkVisualShapeIndices=[disk_vis],
+            linkPositions=[(0, 0, a.turntable_height - t / 2 - ped_h)],
+            linkOrientations=[(0, 0, 0, 1)],
+            linkInertialFramePositions=[(0, 0, 0)],
+            linkInertialFrameOrientations=[(0, 0, 0, 1)],
+            linkParentIndices=[0],
+            linkJointTypes=[pb.JOINT_REVOLUTE],
+            linkJointAxis=[(0, 0, 1)],
+        )
+        p.changeDynamics(body, 0, lateralFriction=TURNTABLE_FRICTION, linearDamping=0,
+                         angularDamping=0, jointDamping=0)
+        p.changeDynamics(body, -1, activationState=pb.ACTIVATION_STATE_DISABLE_SLEEPING)
+        p.changeDynamics(body, 0, activationState=pb.ACTIVATION_STATE_DISABLE_SLEEPING)
+        p.setJointMotorControl2(body, 0, pb.VELOCITY_CONTROL, targetVelocity=a.turntable_speed,
+                                force=TURNTABLE_FORCE)
+        self.names[body] = "turntable"
+        return body
+
+    def _panda(self, team: str) -> int:
+        p = self.p
+        x, y = layout.base_xy(self.arena, team)
+        body = p.loadURDF("franka_panda/panda.urdf", basePosition=(x, y, 0), useFixedBase=True)
+        for j, q in zip(ARM_JOINTS, panda.Q_NEUTRAL):
+            p.resetJointState(body, j, float(q))  # set-up only, never during a match
+        half = panda.GRIPPER_MAX_WIDTH / 2
+        for j in FINGER_JOINTS:
+            p.resetJointState(body, j, half)
+            p.changeDynamics(body, j, lateralFriction=FINGER_FRICTION)
+        gear = p.createConstraint(body, FINGER_JOINTS[0], body, FINGER_JOINTS[1], pb.JOINT_GEAR,
+                                  [1, 0, 0], [0, 0, 0], [0, 0, 0])
+        p.changeConstraint(gear, gearRatio=-1, erp=0.1, maxForce=FINGER_GEAR_FORCE)
+        p.setJointMotorControlArray(body, ARM_JOINTS, pb.POSITION_CONTROL,
+                                    targetPositions=panda.Q_NEUTRAL.tolist(),
+                                    forces=ARM_FORCES.tolist())
+        p.setJointMotorControlArray(body, FINGER_JOINTS, pb.POSITION_CONTROL,
+                                    targetPositions=[half, half], forces=[20.0, 20.0])
+        p.changeDynamics(body, -1, activationState=pb.ACTIVATION_STATE_DISABLE_SLEEPING)
+        self.names[body] = f"{team}_robot"
+        return body
+
+    def _block(self, spec: layout.BlockSpec) -> BlockBody:
+        p, a = self.p, self.arena
+        mesh = assets.block_mesh(spec.block, a.tag_size, a.block_size)
+        h = a.block_size / 2
+        col = p.createCollisionShape(pb.GEOM_BOX, halfExtents=(h, h, h))
+        vis = p.createVisualShape(pb.GEOM_MESH, fileName=str(mesh), meshScale=(1, 1, 1))
+        T = spec.T_world_block
+        body = p.createMultiBody(a.block_mass, col, vis, basePosition=T[:3, 3].tolist(),
+                                 baseOrientation=quat_from_matrix(T[:3, :3]))
+        p.changeDynamics(body, -1, lateralFriction=BLOCK_FRICTION, restitution=0.0,
+                         activationState=pb.ACTIVATION_STATE_ENABLE_SLEEPING)
+        self.names[body] = spec.name
+        return BlockBody(spec.block, spec.name, spec.kind, body)
+
+    def check_kinematics(self, team: str, q=None) -> None:
+        """Raise BackendError unless the URDF's frames match motion.kinematics at q."""
+        body = self.robots[team]
+        p = self.p
+        if q is None:
+            q = [p.getJointState(body, j)[0] for j in ARM_JOINTS]
+        ours = kinematics.link_frames(q)
+        T_base_world = np.linalg.inv(layout.T_world_base(self.arena, team))
+        checks = [(i, ours[i]) for i in range(7)] + [(FLANGE_LINK, ours[7])]
+        T_hand_tcp = np.eye(4)
+        T_hand_tcp[2, 3] = panda.TCP_D
+        for link, T_ours in checks + [(HAND_LINK, ours[8] @ np.linalg.inv(T_hand_tcp))]:
+            st = p.getLinkState(body, link, computeForwardKinematics=True)
+            T = T_base_world @ pose_matrix(st[4], st[5])
+            if not (np.allclose(T[:3, 3], T_ours[:3, 3], atol=FRAME_ATOL)
+                    and np.allclose(T[:3, :3], T_ours[:3, :3], atol=FRAME_RTOL)):
+                raise BackendError(
+                    f"URDF link {link} frame disagrees with motion.kinematics at q={list(q)}:\n"
+                    f"URDF\n{T}\nkinematics\n{T_ours}"
+                )
+
+    # -- clock ------------------------------------------------------------------------------
+
+    @property
+    def t(self) -> float:
+        """[s] physics time since the end of set-up."""
+        return self.steps * self.dt
+
+    def step(self, n: int = 1) -> None:
+        """Advance physics by n steps (paced at real time with a GUI)."""
+        for _ in range(n):
+            self.p.stepSimulation()
+            self.steps += 1
+            if self.gui:
+                ahead = self.steps * self.dt - (_time.perf_counter() - self._wall0)
+                if ahead > 0:
+                    _time.sleep(ahead)
+
+    def close(self) -> None:
+        try:
+            self.p.disconnect()
+        except pb.error:
+            pass
+
+    def __enter__(self) -> "SimWorld":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # -- ground truth -----------------------------------------------------------------------
+
+    def block_pose(self, name: str) -> np.ndarray:
+        pos, quat = self.p.getBasePositionAndOrientation(self.blocks[name].body)
+        return pose_matrix(pos, quat)
+
+    def block_poses(self) -> dict[str, np.ndarray]:
+        """name -> T_world_block (4, 4), ground truth."""
+        return {name: self.block_pose(name) for name in self.blocks}
+
+    def block_poses_local(self, team: str) -> dict[str, np.ndarray]:
+        """name -> T_base_block in `team`'s robot base frame, ground truth."""
+        T_base_world = np.linalg.inv(layout.T_world_base(self.arena, team))
+        return {n: T_base_world @ T for n, T in self.block_poses().items()}
+
+    def place_block(self, name: str, T_world_block: np.ndarray) -> None:
+        """Teleport a block at rest (test and set-up use only) and wake it."""
+        body = self.blocks[name].body
+        self.p.resetBasePositionAndOrientation(
+            body, T_world_block[:3, 3].tolist(), quat_from_matrix(T_world_block[:3, :3])
+        )
+        self.p.resetBaseVelocity(body, (0, 0, 0), (0, 0, 0))
+        self.p.changeDynamics(body, -1, activationState=pb.ACTIVATION_STATE_WAKE_UP)
+
+    def turntable_angle(self) -> float:
+        """[rad] the disk's joint angle."""
+        return float(self.p.getJointState(self.turntable, 0)[0])
+
+    def contacts(self, body: int) -> list[tuple]:
+        return list(self.p.getContactPoints(bodyA=body))
+
+
+def pose_matrix(pos, quat) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = np.array(pb.getMatrixFromQuaternion(quat)).reshape(3, 3)
+    T[:3, 3] = pos
+    return T
+
+
+def quat_from_matrix(R: np.ndarray) -> list[float]:
+    """(x, y, z, w) quaternion of a rotation matrix (Shepperd's method)."""
+    R = np.asarray(R, dtype=float)
+    tr = R[0, 0] + R[1, 1] + R[2, 2]
+    if tr > 0:
+        s = 2.0 * math.sqrt(tr + 1.0)
+        w, x, y, z = s / 4, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s
+    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2])
+        w, x, y, z = (R[2, 1] - R[1, 2]) / s, s / 4, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s
+    elif R[1, 1] > R[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2])
+        w, x, y, z = (R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, s / 4, (R[1, 2] + R[2, 1]) / s
+    else:
+        s = 2.0 * math.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1])
+        w, x, y, z = (R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, s / 4
+    return [x, y, z, w]
