@@ -7,9 +7,15 @@ rate; planners here produce it; `validate` checks it against the limits and the 
 
 from __future__ import annotations
 
+import itertools
+import math
 from dataclasses import dataclass
 
 import numpy as np
+from ruckig import InputParameter, Result, Ruckig, RuckigError
+from ruckig import Trajectory as _RuckigTrajectory
+
+from motion import kinematics, panda
 
 
 @dataclass(frozen=True)
@@ -36,3 +42,501 @@ class Trajectory:
         f = s - i if n > 1 else 0.0
         j = min(i + 1, n - 1)
         return (1 - f) * self.q[i] + f * self.q[j], (1 - f) * self.dq[i] + f * self.dq[j]
+
+
+DOF = 7
+RATE_RTOL = 1e-6  # [1] relative slack on velocity / acceleration checks (floating point)
+JERK_RTOL = 1e-3  # [1] relative slack on finite-difference jerk (rounding over one dt)
+POSITION_ATOL = 1e-9  # [rad] slack on the joint position limits
+LINE_POS_STEP = 0.01  # [m] spacing of IK points along a Cartesian line
+LINE_ROT_STEP = 0.05  # [rad] spacing of IK points in orientation along a line
+LINE_JOINT_STEP = 0.05  # [rad] largest joint change between neighbouring IK points
+LINE_MIN_STEP = 1e-4  # [1] smallest path-parameter step before a jump is declared
+TRACK_ITERATIONS = 4  # [1] damped least-squares steps when following an IK branch along a line
+TRACK_DAMPING = 1e-6  # [1] damping of those steps
+TRACK_POS_TOL = 1e-5  # [m] they must reach the line point this closely
+TRACK_ROT_TOL = 1e-4  # [rad] and this closely in orientation
+FLOOR_POINTS = (
+    "TCP",
+    "left fingertip",
+    "right fingertip",
+    "joint 5",
+    "joint 6",
+    "joint 7",
+    "flange",
+)
+
+
+class TrajectoryError(ValueError):
+    """A trajectory could not be planned (bad input, ruckig failure, unreachable line)."""
+
+
+class LimitViolation(TrajectoryError):
+    """A sampled trajectory breaks a joint, rate or floor limit; the message says which."""
+
+
+@dataclass(frozen=True, eq=False)
+class Limits:
+    """Per-joint motion limits: velocity v [rad/s], acceleration a [rad/s^2], jerk j [rad/s^3]."""
+
+    v: np.ndarray
+    a: np.ndarray
+    j: np.ndarray
+
+    def __post_init__(self):
+        for name, value, cap in (
+            ("v", self.v, panda.V_MAX),
+            ("a", self.a, panda.A_MAX),
+            ("j", self.j, panda.J_MAX),
+        ):
+            arr = np.array(value, dtype=float).reshape(-1)
+            if arr.shape != (DOF,) or not np.all(np.isfinite(arr)) or np.any(arr <= 0):
+                raise ValueError(f"Limits.{name} must be 7 positive finite numbers, got {value!r}")
+            if np.any(arr > cap * (1 + 1e-12)):
+                k = int(np.argmax(arr / cap))
+                raise ValueError(
+                    f"Limits.{name} joint {k + 1} = {arr[k]} is above the Panda's {cap[k]}"
+                )
+            arr.setflags(write=False)
+            object.__setattr__(self, name, arr)
+
+    @classmethod
+    def scaled(
+        cls, velocity_scale: float = 1.0, acceleration_scale: float = 1.0, jerk_scale: float = 1.0
+    ) -> Limits:
+        """The Panda's limits (motion.panda V_MAX, A_MAX, J_MAX) times scales in (0, 1]."""
+        for name, s in (
+            ("velocity", velocity_scale),
+            ("acceleration", acceleration_scale),
+            ("jerk", jerk_scale),
+        ):
+            if not (isinstance(s, (int, float)) and 0.0 < s <= 1.0):
+                raise ValueError(f"{name}_scale must be in (0, 1], got {s!r}")
+        return cls(
+            panda.V_MAX * velocity_scale, panda.A_MAX * acceleration_scale, panda.J_MAX * jerk_scale
+        )
+
+
+def _vec(x, what: str) -> np.ndarray:
+    arr = np.array(x, dtype=float).reshape(-1)
+    if arr.shape != (DOF,) or not np.all(np.isfinite(arr)):
+        raise TrajectoryError(f"{what} must be 7 finite numbers, got {x!r}")
+    return arr
+
+
+def _check_dt(dt: float) -> float:
+    if not (isinstance(dt, (int, float)) and 0.0 < dt <= 0.1):
+        raise TrajectoryError(f"dt must be in (0, 0.1] s, got {dt!r}")
+    return float(dt)
+
+
+def _ruckig_solve(otg: Ruckig, inp: InputParameter, traj: _RuckigTrajectory, dt: float) -> int:
+    """Calculate, stretched to a whole number of samples of dt; returns that number."""
+    try:
+        result = otg.calculate(inp, traj)
+        if result not in (Result.Working, Result.Finished):
+            raise TrajectoryError(f"ruckig failed: {result}")
+        n = max(math.ceil(traj.duration / dt - 1e-9), 0)
+        for attempt in range(
+            4
+        ):  # minimum_duration may fall in a blocked interval: try the next sample
+            if abs(traj.duration - n * dt) < 1e-9:
+                return n
+            n += 1 if attempt else 0
+            inp.minimum_duration = n * dt
+            result = otg.calculate(inp, traj)
+            if result not in (Result.Working, Result.Finished):
+                raise TrajectoryError(f"ruckig failed: {result}")
+    except RuckigError as exc:
+        raise TrajectoryError(f"ruckig refused the input: {exc}") from exc
+    raise TrajectoryError(f"ruckig duration {traj.duration:.6f} s is no multiple of dt {dt} s")
+
+
+def _sample(
+    traj: _RuckigTrajectory, n: int, dt: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    dofs = traj.degrees_of_freedom
+    q, dq, ddq = np.empty((n + 1, dofs)), np.empty((n + 1, dofs)), np.empty((n + 1, dofs))
+    for i in range(n + 1):
+        q[i], dq[i], ddq[i] = traj.at_time(traj.duration if i == n else i * dt)
+    return q, dq, ddq
+
+
+def plan_joint(q0, q1, limits: Limits, dt: float = 1 / 240, dq0=None, dq1=None) -> Trajectory:
+    """Time-optimal, jerk-limited joint move from q0 (velocity dq0) to q1 (velocity dq1).
+
+    Both velocities default to rest.
+
+    Samples every dt [s]; the duration is rounded up to a whole number of samples, so the last
+    sample is exactly the end state. Not validated: call `validate` before executing.
+    """
+    dt = _check_dt(dt)
+    q0, q1 = _vec(q0, "q0"), _vec(q1, "q1")
+    dq0 = np.zeros(DOF) if dq0 is None else _vec(dq0, "dq0")
+    dq1 = np.zeros(DOF) if dq1 is None else _vec(dq1, "dq1")
+    inp = InputParameter(DOF)
+    inp.current_position, inp.current_velocity, inp.current_acceleration = (
+        q0.tolist(),
+        dq0.tolist(),
+        [0.0] * DOF,
+    )
+    inp.target_position, inp.target_velocity, inp.target_acceleration = (
+        q1.tolist(),
+        dq1.tolist(),
+        [0.0] * DOF,
+    )
+    inp.max_velocity, inp.max_acceleration, inp.max_jerk = (
+        limits.v.tolist(),
+        limits.a.tolist(),
+        limits.j.tolist(),
+    )
+    traj = _RuckigTrajectory(DOF)
+    n = _ruckig_solve(Ruckig(DOF), inp, traj, dt)
+    q, dq, ddq = _sample(traj, n, dt)
+    q[-1], dq[-1], ddq[-1] = q1, dq1, 0.0  # exact end state
+    return Trajectory(dt, q, dq, ddq)
+
+
+def concatenate(parts: list[Trajectory]) -> Trajectory:
+    """Join trajectories, each starting where the previous ended, without duplicate samples."""
+    if not parts:
+        raise TrajectoryError("nothing to concatenate")
+    dt = parts[0].dt
+    qs, dqs, ddqs = [parts[0].q], [parts[0].dq], [parts[0].ddq]
+    for k, p in enumerate(parts[1:], start=1):
+        if abs(p.dt - dt) > 1e-12:
+            raise TrajectoryError(f"part {k} has dt {p.dt} s, not {dt} s")
+        gap = float(np.max(np.abs(p.q[0] - qs[-1][-1])))
+        if gap > 1e-9:
+            raise TrajectoryError(
+                f"part {k} starts {gap:.3g} rad away from where part {k - 1} ends"
+            )
+        qs.append(p.q[1:]), dqs.append(p.dq[1:]), ddqs.append(p.ddq[1:])
+    return Trajectory(dt, np.concatenate(qs), np.concatenate(dqs), np.concatenate(ddqs))
+
+
+def plan_chain(qs, limits: Limits, dt: float = 1 / 240) -> Trajectory:
+    """Through the configurations qs[0], qs[1], ... in turn, coming to rest at each one.
+
+    The free ruckig has no intermediate waypoints (and asking for them makes it try a cloud
+    service), so this joins one rest-to-rest move per segment; stops keep every segment inside
+    the box spanned by its ends, so positions never overshoot.
+    """
+    qs = [_vec(q, f"qs[{i}]") for i, q in enumerate(qs)]
+    if len(qs) < 2:
+        raise TrajectoryError(f"plan_chain needs at least 2 configurations, got {len(qs)}")
+    return concatenate([plan_joint(a, b, limits, dt) for a, b in itertools.pairwise(qs)])
+
+
+# --- validation -------------------------------------------------------------------------------
+
+
+def _frames_batch(q: np.ndarray) -> np.ndarray:
+    """link_frames for many configurations at once: (N, 7) -> (N, 9, 4, 4), same indices."""
+    n = len(q)
+    out = np.empty((n, 9, 4, 4))
+    T = np.broadcast_to(np.eye(4), (n, 4, 4))
+    for i in range(7):
+        ca, sa = math.cos(panda.DH_ALPHA[i]), math.sin(panda.DH_ALPHA[i])
+        a, d = panda.DH_A[i], panda.DH_D[i]
+        cq, sq = np.cos(q[:, i]), np.sin(q[:, i])
+        A = np.zeros((n, 4, 4))
+        A[:, 0, 0], A[:, 0, 1], A[:, 0, 3] = cq, -sq, a
+        A[:, 1, 0], A[:, 1, 1], A[:, 1, 2], A[:, 1, 3] = sq * ca, cq * ca, -sa, -d * sa
+        A[:, 2, 0], A[:, 2, 1], A[:, 2, 2], A[:, 2, 3] = sq * sa, cq * sa, ca, d * ca
+        A[:, 3, 3] = 1.0
+        T = T @ A
+        out[:, i] = T
+    out[:, 7] = T @ kinematics._T_7_FLANGE
+    out[:, 8] = T @ kinematics.T_7_TCP
+    return out
+
+
+def floor_points(q: np.ndarray) -> np.ndarray:
+    """The points the safety floor applies to, (N, 7, 3) for q (N, 7), named by FLOOR_POINTS.
+
+    TCP; both fingertips (TCP +/- half the maximum opening along the hand's y, and
+    FINGERTIP_HALF_LENGTH further along its z); the origins of joints 5, 6, 7 and the flange.
+    """
+    F = _frames_batch(np.atleast_2d(np.asarray(q, dtype=float)))
+    tcp, y, z = F[:, 8, :3, 3], F[:, 8, :3, 1], F[:, 8, :3, 2]
+    tip = tcp + panda.FINGERTIP_HALF_LENGTH * z
+    half = panda.GRIPPER_MAX_WIDTH / 2
+    return np.stack(
+        [
+            tcp,
+            tip + half * y,
+            tip - half * y,
+            F[:, 4, :3, 3],
+            F[:, 5, :3, 3],
+            F[:, 6, :3, 3],
+            F[:, 7, :3, 3],
+        ],
+        axis=1,
+    )
+
+
+def _first(bad: np.ndarray) -> tuple[int, int] | None:
+    """(sample, column) of the earliest True in a (N, k) mask, or None."""
+    rows = np.flatnonzero(bad.any(axis=1))
+    if len(rows) == 0:
+        return None
+    i = int(rows[0])
+    return i, int(np.flatnonzero(bad[i])[0])
+
+
+def validate(traj: Trajectory, limits: Limits, floor_z: float = 0.195, margin: float = 0.0) -> None:
+    """Raise LimitViolation at the earliest sample that breaks a limit; return None when all hold.
+
+    Checks, on every sample: joint positions inside Q_MIN + margin .. Q_MAX - margin [rad];
+    |dq| <= limits.v, |ddq| <= limits.a, |jerk| <= limits.j (jerk from finite differences of
+    ddq); the safety floor: every point of `floor_points` at z >= floor_z [m] (base frame).
+    """
+    q, dq, ddq, dt = (
+        np.asarray(traj.q, float),
+        np.asarray(traj.dq, float),
+        np.asarray(traj.ddq, float),
+        traj.dt,
+    )
+    if (
+        q.ndim != 2
+        or q.shape[1] != DOF
+        or dq.shape != q.shape
+        or ddq.shape != q.shape
+        or len(q) == 0
+    ):
+        raise TrajectoryError(
+            f"trajectory arrays must be (N, 7) alike, got {q.shape}, {dq.shape}, {ddq.shape}"
+        )
+    for name, arr in (("position", q), ("velocity", dq), ("acceleration", ddq)):
+        if not np.all(np.isfinite(arr)):
+            i = int(np.flatnonzero(~np.isfinite(arr).all(axis=1))[0])
+            raise LimitViolation(f"{name} is not finite at t={i * dt:.3f} s")
+    found = []  # (sample index, message)
+    lo, hi = panda.Q_MIN + margin - POSITION_ATOL, panda.Q_MAX - margin + POSITION_ATOL
+    for bad, bound, cmp in ((q < lo, lo, "<"), (q > hi, hi, ">")):
+        hit = _first(bad)
+        if hit:
+            i, k = hit
+            found.append(
+                (
+                    i,
+                    f"joint {k + 1} position {q[i, k]:.4f} rad {cmp} {bound[k]:.4f} at t={i * dt:.3f} s",
+                )
+            )
+    jerk = np.diff(ddq, axis=0) / dt if len(q) > 1 else np.zeros((0, DOF))
+    checks = (
+        ("velocity", "rad/s", dq, limits.v, RATE_RTOL, 0),
+        ("acceleration", "rad/s^2", ddq, limits.a, RATE_RTOL, 0),
+        ("jerk", "rad/s^3", jerk, limits.j, JERK_RTOL, 1),  # jerk[i] spans samples i and i+1
+    )
+    for name, unit, arr, cap, rtol, offset in checks:
+        hit = _first(np.abs(arr) > cap * (1 + rtol)) if len(arr) else None
+        if hit:
+            i, k = hit
+            t = (i + offset) * dt
+            found.append(
+                (
+                    i + offset,
+                    f"joint {k + 1} {name} {abs(arr[i, k]):.4g} {unit} > {cap[k]:.4g} at t={t:.3f} s",
+                )
+            )
+    z = floor_points(q)[:, :, 2]
+    hit = _first(z < floor_z)
+    if hit:
+        i, k = hit
+        found.append(
+            (i, f"{FLOOR_POINTS[k]} z {z[i, k]:.4f} m < floor {floor_z:.4f} at t={i * dt:.3f} s")
+        )
+    if found:
+        raise LimitViolation(min(found, key=lambda f: f[0])[1])
+
+
+# --- Cartesian lines --------------------------------------------------------------------------
+
+
+def _log_rotation(R: np.ndarray) -> np.ndarray:
+    """Rotation vector [rad] of a rotation matrix (axis times angle)."""
+    c = min(max((np.trace(R) - 1.0) / 2.0, -1.0), 1.0)
+    angle = math.acos(c)
+    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    if angle < 1e-9:
+        return 0.5 * w
+    if angle > math.pi - 1e-6:  # near pi: axis from the symmetric part
+        axis = np.sqrt(np.maximum((np.diag(R) + 1.0) / 2.0, 0.0))
+        k = int(np.argmax(axis))
+        axis = (R[:, k] + np.eye(3)[k]) / (2.0 * axis[k])
+        return angle * axis / np.linalg.norm(axis)
+    return angle * w / (2.0 * math.sin(angle))
+
+
+def _exp_rotation(w: np.ndarray) -> np.ndarray:
+    angle = float(np.linalg.norm(w))
+    if angle < 1e-12:
+        return np.eye(3)
+    k = w / angle
+    K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + math.sin(angle) * K + (1.0 - math.cos(angle)) * K @ K
+
+
+class _Spline:
+    """Natural cubic spline q(s) through knots (s_k, q_k), q (m+1, 7); C2, so jerk stays bounded."""
+
+    def __init__(self, s: np.ndarray, q: np.ndarray):
+        self.s, self.q, self.h = s, q, np.diff(s)
+        m, h = len(s) - 1, self.h
+        self.M = np.zeros_like(q)
+        if m >= 2:
+            A = np.zeros((m - 1, m - 1))
+            for k in range(1, m):
+                A[k - 1, k - 1] = 2.0 * (h[k - 1] + h[k])
+                if k > 1:
+                    A[k - 1, k - 2] = h[k - 1]
+                if k < m - 1:
+                    A[k - 1, k] = h[k]
+            rhs = 6.0 * ((q[2:] - q[1:-1]) / h[1:, None] - (q[1:-1] - q[:-2]) / h[:-1, None])
+            self.M[1:m] = np.linalg.solve(A, rhs)
+
+    def __call__(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """q, dq/ds, d2q/ds2 at the path parameters x (n,): each (n, 7)."""
+        k = np.clip(np.searchsorted(self.s, x, side="right") - 1, 0, len(self.s) - 2)
+        t, h = (x - self.s[k])[:, None], self.h[k][:, None]
+        Mk, Mk1, qk, qk1 = self.M[k], self.M[k + 1], self.q[k], self.q[k + 1]
+        b = (qk1 - qk) / h - h * (2.0 * Mk + Mk1) / 6.0
+        c, d = Mk / 2.0, (Mk1 - Mk) / (6.0 * h)
+        return (
+            qk + t * (b + t * (c + t * d)),
+            b + t * (2.0 * c + 3.0 * t * d),
+            2.0 * c + 6.0 * t * d,
+        )
+
+
+def _track(target: np.ndarray, q: np.ndarray, margin: float) -> np.ndarray | None:
+    """Damped least-squares steps from q to a nearby target, on q's IK branch; None if it fails."""
+    for _ in range(TRACK_ITERATIONS + 1):
+        F = kinematics.forward(q)
+        dR = target[:3, :3] @ F[:3, :3].T
+        w = 0.5 * np.array([dR[2, 1] - dR[1, 2], dR[0, 2] - dR[2, 0], dR[1, 0] - dR[0, 1]])
+        e = np.concatenate([target[:3, 3] - F[:3, 3], w])
+        if np.linalg.norm(e[:3]) <= TRACK_POS_TOL and np.linalg.norm(w) <= TRACK_ROT_TOL:
+            return q if kinematics.within_limits(q, margin) else None
+        J = kinematics.jacobian(q)
+        q = q + J.T @ np.linalg.solve(J @ J.T + TRACK_DAMPING * np.eye(6), e)
+    return None
+
+
+def _line_knots(q0, pose, ik, margin, n) -> tuple[np.ndarray, np.ndarray]:
+    """IK at n even steps of the path parameter, bisecting steps that move a joint too far."""
+    s_done, q_done = [0.0], [q0]
+    pending = list(np.linspace(1.0, 0.0, n + 1)[:-1])  # a stack: next target last
+    while pending:
+        s = float(pending[-1])
+        # follow the current branch (minimum-norm steps: a smooth joint path), else the seeded IK
+        q = _track(pose(s), q_done[-1], margin)
+        if q is None:
+            try:
+                q = np.asarray(ik(pose(s), q_done[-1], margin=margin), dtype=float)
+            except kinematics.IKError as exc:
+                raise TrajectoryError(
+                    f"line unreachable at {100 * s:.1f}% of the way: {exc}"
+                ) from exc
+        step = float(np.max(np.abs(q - q_done[-1])))
+        if step > LINE_JOINT_STEP:
+            if s - s_done[-1] < LINE_MIN_STEP:
+                k = int(np.argmax(np.abs(q - q_done[-1])))
+                raise TrajectoryError(
+                    f"joint path jumps at {100 * s:.1f}% of the line: joint {k + 1} by {step:.3f} rad"
+                )
+            pending.append(0.5 * (s + s_done[-1]))
+            continue
+        pending.pop()
+        s_done.append(s)
+        q_done.append(q)
+    return np.array(s_done), np.array(q_done)
+
+
+def _time_path(spline: _Spline, limits: Limits, dt: float) -> Trajectory:
+    """Time-optimal s(t), 0 to 1 (ruckig, 1 DoF), slowed until every joint keeps its limits."""
+    grid = np.union1d(spline.s, np.linspace(0.0, 1.0, 201))
+    _, dqs, _ = spline(grid)
+    peak = np.max(np.abs(dqs), axis=0)  # [rad / unit s] per joint
+    moving = peak > 1e-12
+    if not moving.any():
+        q = spline.q[[0, -1]] if len(spline.q) > 1 else spline.q
+        return Trajectory(dt, q[-1:].copy(), np.zeros((1, DOF)), np.zeros((1, DOF)))
+    sd = float(np.min(limits.v[moving] / peak[moving]))
+    sdd = float(np.min(limits.a[moving] / peak[moving]))
+    sddd = float(np.min(limits.j[moving] / peak[moving]))
+    otg, traj = Ruckig(1), _RuckigTrajectory(1)
+    for _ in range(8):
+        inp = InputParameter(1)
+        inp.current_position, inp.target_position = [0.0], [1.0]
+        inp.max_velocity, inp.max_acceleration, inp.max_jerk = [sd], [sdd], [sddd]
+        n = _ruckig_solve(otg, inp, traj, dt)
+        s, s1, s2 = (a[:, 0] for a in _sample(traj, n, dt))
+        s[-1], s1[-1], s2[-1] = 1.0, 0.0, 0.0
+        q, qs, qss = spline(np.clip(s, 0.0, 1.0))
+        dq = qs * s1[:, None]
+        ddq = qss * (s1 * s1)[:, None] + qs * s2[:, None]
+        jerk = np.diff(ddq, axis=0) / dt if len(q) > 1 else np.zeros((1, DOF))
+        k = max(
+            float(np.max(np.abs(dq) / limits.v)),
+            math.sqrt(float(np.max(np.abs(ddq) / limits.a))),
+            float(np.max(np.abs(jerk) / limits.j)) ** (1.0 / 3.0),
+        )
+        if k <= 1.0:
+            return Trajectory(dt, q, dq, ddq)
+        k *= 1.02  # slow the whole profile down in time: v / k, a / k^2, j / k^3
+        sd, sdd, sddd = sd / k, sdd / k**2, sddd / k**3
+    raise TrajectoryError(f"could not time the line within the limits (still {k:.3f}x too fast)")
+
+
+def plan_line(
+    q0,
+    T_goal,
+    limits: Limits,
+    dt: float = 1 / 240,
+    max_deviation: float = 1e-3,
+    *,
+    margin: float = 0.0,
+    ik=None,
+) -> Trajectory:
+    """Straight TCP line, rest to rest, from forward(q0) to T_goal (linear position, slerp).
+
+    IK along the line (seeded by the previous point, every LINE_POS_STEP [m] / LINE_ROT_STEP
+    [rad], bisected where a joint would move more than LINE_JOINT_STEP [rad]); a natural cubic
+    spline through those points; a time-optimal jerk-limited profile along it, slowed until
+    every joint respects `limits`. The TCP of every sample stays within max_deviation [m] of the
+    line, else TrajectoryError (also when a point is unreachable or the joint path jumps).
+    `ik(target, seed, margin=)` defaults to motion.kinematics.inverse.
+    """
+    dt = _check_dt(dt)
+    q0 = _vec(q0, "q0")
+    ik = ik or kinematics.inverse
+    T0, T1 = kinematics.forward(q0), np.asarray(T_goal, dtype=float)
+    if T1.shape != (4, 4) or not np.all(np.isfinite(T1)):
+        raise TrajectoryError(f"T_goal must be a finite (4, 4) pose, got shape {T1.shape}")
+    p0, p1, R0 = T0[:3, 3], T1[:3, 3], T0[:3, :3]
+    w = _log_rotation(R0.T @ T1[:3, :3])
+    length, angle = float(np.linalg.norm(p1 - p0)), float(np.linalg.norm(w))
+
+    def pose(s: float) -> np.ndarray:
+        T = np.eye(4)
+        T[:3, :3] = R0 @ _exp_rotation(s * w)
+        T[:3, 3] = p0 + s * (p1 - p0)
+        return T
+
+    n = max(math.ceil(length / LINE_POS_STEP), math.ceil(angle / LINE_ROT_STEP), 1)
+    u = (p1 - p0) / length if length > 1e-12 else np.zeros(3)
+    for _ in range(3):
+        s_knots, q_knots = _line_knots(q0, pose, ik, margin, n)
+        traj = _time_path(_Spline(s_knots, q_knots), limits, dt)
+        d = floor_points(traj.q)[:, 0] - p0
+        along = np.clip(d @ u, 0.0, length)
+        deviation = float(np.max(np.linalg.norm(d - along[:, None] * u, axis=1)))
+        if deviation <= max_deviation:
+            return traj
+        n *= 2
+    raise TrajectoryError(
+        f"TCP deviates {1000 * deviation:.2f} mm from the line (allowed {1000 * max_deviation:.2f} mm)"
+    )
