@@ -1,0 +1,353 @@
+"""The PyBullet backend: arena layout, textures, camera model, referee, monitor and a real pick."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import cv2
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from app import tags
+from app.robot import Robot, SafetyError
+from app.sim import assets, camera, layout, referee
+from motion import kinematics, panda
+from motion.trajectory import Trajectory
+from settings.model import Settings
+
+LAYOUT_ATOL = 1e-9  # [m] computed platform centres vs DESIGN's numbers
+DESIGN_ATOL = 5e-4  # [m] DESIGN's table is given to the millimetre
+FX_ATOL = 0.1  # [px] focal length vs NOTES' 493.9
+VFOV_ATOL = 0.05  # [deg] vertical FOV vs NOTES' 48.8
+CORNER_MEAN_PX = 0.3  # [px] mean offset of detected tag corners from the pinhole projection
+CORNER_MAX_PX = 2.0  # [px] worst detected corner vs projection
+RIDE_DRIFT = 0.002  # [m] dynamic block drift relative to the disk over 120 s
+TOWER_CREEP = 0.002  # [m] 12-block tower movement over 60 s
+SETTLE_S = 1.0  # [s] physics after a hand-built scene before scoring
+PLACE_ATOL = 0.003  # [m] placed block centre vs target (the issue's 3 mm)
+SLIP_ATOL = 0.001  # [m] held block movement in the gripper frame while carried
+CHARGE_SLEEP_S = 0.1  # [s] controller "compute" between two backend calls
+
+
+def _settings(seed: int = 0, **sim) -> Settings:
+    s = Settings(seed=seed)
+    s.sim.charge_compute = False
+    for k, v in sim.items():
+        setattr(s.sim, k, v)
+    return s
+
+
+# -- pure: layout, textures, intrinsics --------------------------------------------------------
+
+
+def test_platforms_match_design_table():
+    """Robot-local = world - base offset reproduces DESIGN's platform and turntable numbers."""
+    a = Settings().arena
+    assert_allclose(layout.static_platform_xy(a, "blue"), (0.562, 1.159), atol=LAYOUT_ATOL)
+    assert_allclose(layout.goal_platform_xy(a, "blue"), (0.562, 0.821), atol=LAYOUT_ATOL)
+    assert_allclose(layout.static_platform_xy(a, "red"), (0.562, -1.159), atol=LAYOUT_ATOL)
+    assert_allclose(layout.goal_platform_xy(a, "red"), (0.562, -0.821), atol=LAYOUT_ATOL)
+    for team, turntable_local in (("blue", (0, -0.99)), ("red", (0, 0.99))):
+        assert_allclose(-layout.base_xy(a, team), turntable_local, atol=LAYOUT_ATOL, err_msg=team)
+
+
+def test_same_seed_same_layout_and_another_seed_differs():
+    """The block layout is a function of the seed alone."""
+    a = Settings().arena
+    one, again, other = (layout.arena_blocks(a, s) for s in (7, 7, 8))
+    for x, y in zip(one, again):
+        assert_allclose(x.T_world_block, y.T_world_block, err_msg=x.name)
+    assert max(np.abs(x.T_world_block - y.T_world_block).max() for x, y in zip(one, other)) > 1e-3
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_layout_follows_section_one(seed):
+    """Static blocks sit in their team's noisy 2 x 2 grid, dynamic ones on the ring, a face up."""
+    a = Settings().arena
+    specs = layout.arena_blocks(a, seed)
+    assert [s.block for s in specs] == list(range(16))
+    h = a.block_size / 2
+    for s in specs:
+        T = s.T_world_block
+        assert np.isclose(np.abs(T[2, :3]).max(), 1.0), f"{s.name}: no face points up"
+        assert T[2, 3] - (a.platform_height + h) < 1e-3, s.name
+        if s.kind == "static":
+            team = "blue" if s.block in tags.team_static_blocks("blue") else "red"
+            d = np.abs(T[:2, 3] - layout.static_platform_xy(a, team))
+            assert np.all(np.abs(d - a.static_grid_half) <= a.static_noise + 1e-12), s.name
+        else:
+            r = math.hypot(*T[:2, 3])
+            assert abs(r - a.dynamic_radius) <= a.dynamic_radius_noise + 1e-12, s.name
+
+
+def test_cube_mesh_maps_each_face_texture_upright():
+    """On every face the texture's right edge is the tag's +x and its top edge the tag's +y."""
+    text = assets.cube_obj(0.05, "x.mtl", 100)
+    v = np.array([list(map(float, l.split()[1:])) for l in text.splitlines() if l.startswith("v ")])
+    vt = np.array([list(map(float, l.split()[1:])) for l in text.splitlines() if l.startswith("vt ")])
+    for f in range(tags.FACES):
+        T = tags.T_block_tag(f, 0.05)
+        local = (v[4 * f : 4 * f + 4] - T[:3, 3]) @ T[:3, :2]  # (tag x, tag y) of each corner
+        uv = vt[4 * f : 4 * f + 4]
+        u_face = uv[:, 0] * tags.FACES - f
+        assert np.all(np.sign(local[:, 0]) == np.sign(u_face - 0.5)), f"face {f}: u mirrored"
+        assert np.all(np.sign(local[:, 1]) == np.sign(uv[:, 1] - 0.5)), f"face {f}: v mirrored"
+        assert np.all((u_face > 0) & (u_face < 1)), f"face {f} samples outside its sixth"
+
+
+def test_atlas_faces_decode_as_their_tags():
+    """Each sixth of a block's atlas decodes as tag 6 * block + face (dynamic tint included)."""
+    det = cv2.aruco.ArucoDetector(tags.aruco_dictionary())
+    for block in (0, 9):
+        atlas = assets.atlas_image(block, 0.03773, 0.05)
+        P = atlas.shape[0]
+        for f in range(tags.FACES):
+            face = cv2.cvtColor(atlas[:, f * P : (f + 1) * P], cv2.COLOR_RGB2GRAY)
+            face = cv2.copyMakeBorder(face, 20, 20, 20, 20, cv2.BORDER_CONSTANT, value=255)
+            _, ids, _ = det.detectMarkers(face)
+            assert ids is not None and ids.ravel().tolist() == [tags.tag_id(block, f)], (block, f)
+
+
+def test_intrinsics_convert_horizontal_fov():
+    """78 degrees horizontal at 800 x 448 gives fx = fy = 493.9 px and a 48.8 degree vertical fov."""
+    K = camera.intrinsics(800, 448, 78.0)
+    assert_allclose([K[0, 0], K[1, 1]], [493.9, 493.9], atol=FX_ATOL)
+    assert_allclose(camera.vertical_fov_deg(800, 448, 78.0), 48.8, atol=VFOV_ATOL)
+
+
+# -- simulation ------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def world():
+    from app.sim import SimWorld
+
+    w = SimWorld(_settings(seed=3))
+    yield w
+    w.close()
+
+
+def _stack(world, names, team="blue", xy=None):
+    """Teleport blocks into an aligned tower; park every other block on the table."""
+    a = world.arena
+    x, y = layout.goal_platform_xy(a, team) if xy is None else xy
+    parked = [n for n in world.blocks if n not in names]
+    for i, n in enumerate(parked):
+        T = np.eye(4)
+        T[:3, 3] = (-0.6 + 0.08 * (i % 4), -0.5 + 0.08 * (i // 4), a.block_size / 2 + 1e-4)
+        world.place_block(n, T)
+    for k, n in enumerate(names):
+        T = np.eye(4)
+        T[:3, 3] = (x, y, a.platform_height + a.block_size * (k + 0.5) + 1e-4)
+        world.place_block(n, T)
+    world.step(int(SETTLE_S / world.dt))
+
+
+STATIC_BLUE = [f"cube{i}_static" for i in range(4)]
+DYNAMIC = [f"cube{i}_dynamic" for i in range(8, 16)]
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(120)
+def test_referee_scores_hand_built_towers(world):
+    """4 static = 4,000; 4 static + 4 dynamic = 28,000; table or wrong platform = 0."""
+    _stack(world, STATIC_BLUE)
+    s = referee.score(world, "blue")
+    assert s.total == 4000 and s.stacked == {"static": 4, "dynamic": 0}, s
+    assert [b.altitude_mm for b in s.blocks] == [25.0, 75.0, 125.0, 175.0]
+    _stack(world, STATIC_BLUE + DYNAMIC[:4])
+    s = referee.score(world, "blue")
+    assert s.total == 28000 and s.stacked == {"static": 4, "dynamic": 4}, s
+    assert referee.score(world, "red").total == 0, "blue's tower scored for red"
+    _stack(world, [])
+    assert referee.score(world, "blue").total == 0, "blocks on the table scored"
+    _stack(world, STATIC_BLUE, team="red")
+    assert referee.score(world, "blue").total == 0, "a tower on red's platform scored for blue"
+    assert referee.score(world, "red").total == 4000
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(120)
+def test_twelve_block_tower_stands_sixty_seconds(world):
+    """A 12-block tower on the goal platform moves under 2 mm in 60 s and scores 68,000."""
+    _stack(world, STATIC_BLUE + DYNAMIC)
+    before = world.block_poses()
+    world.step(int(60.0 / world.dt))
+    after = world.block_poses()
+    creep = max(np.linalg.norm(after[n][:3, 3] - before[n][:3, 3]) for n in STATIC_BLUE + DYNAMIC)
+    assert creep < TOWER_CREEP, f"tower crept {creep * 1000:.2f} mm"
+    assert referee.score(world, "blue").total == 68000
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(120)
+def test_monitor_counts_arm_contact_and_refuses_limits(world):
+    """An obstacle against the forearm counts a contact; a trajectory past a limit is refused."""
+    from app.sim import SimRobot
+
+    robot = SimRobot(world)
+    T_link = np.eye(4)
+    T_link[:3, 3] = world.p.getLinkState(robot.body, 4)[4]  # panda_link5 at neutral
+    world.place_block("cube15_dynamic", T_link)
+    robot.wait(0.05)
+    report = robot.safety_report()
+    assert report["counts"]["contact"] >= 1, report
+    assert "cube15_dynamic" in report["events"][0]["detail"], report
+    q = np.tile(robot.joint_state().q, (3, 1))
+    q[1:, 3] = panda.Q_MAX[3] + 0.01
+    traj = Trajectory(1 / 240, q, np.zeros_like(q), np.zeros_like(q))
+    with pytest.raises(SafetyError, match="joint limits"):
+        robot.execute(traj)
+    assert robot.safety_report()["counts"]["joint_limit"] == 1
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(120)
+def test_same_seed_same_world_and_turntable_carries_blocks_120s():
+    """Worlds built from one seed agree; dynamic blocks ride the disk 120 s without loss."""
+    from app.sim import SimWorld
+
+    with SimWorld(_settings(seed=5), opponent=False) as w:
+        start = w.block_poses()
+        with SimWorld(_settings(seed=5), opponent=False) as twin:
+            for n, T in twin.block_poses().items():
+                assert_allclose(T, start[n], atol=1e-9, err_msg=n)
+        a0 = w.turntable_angle()
+        w.step(int(120.0 / w.dt))
+        turned = w.turntable_angle() - a0
+        assert_allclose(turned, w.arena.turntable_speed * 120.0, rtol=0.01)
+        c, s = math.cos(turned), math.sin(turned)
+        Rz = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+        end = w.block_poses()
+        for n in DYNAMIC:
+            drift = np.linalg.norm(Rz @ start[n][:3, 3] - end[n][:3, 3])
+            assert drift < RIDE_DRIFT, f"{n} drifted {drift * 1000:.1f} mm off the disk's motion"
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(120)
+def test_camera_projection_matches_pinhole_model():
+    """Tag corners detected in a wrist frame land where K and T_base_camera project them."""
+    from app.sim import SimRobot, SimWorld
+
+    params = cv2.aruco.DetectorParameters()
+    params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+    det = cv2.aruco.ArucoDetector(tags.aruco_dictionary(), params)
+    with SimWorld(_settings(seed=1), opponent=False) as w:
+        s = w.arena.tag_size / 2
+        square = np.array([[-s, s, 0, 1], [s, s, 0, 1], [s, -s, 0, 1], [-s, -s, 0, 1]], float)
+        robot = SimRobot(w)
+        assert isinstance(robot, Robot)
+        T_world_base = layout.T_world_base(w.arena, "blue")
+        T_cam = T_world_base @ robot.T_base_camera()
+        for i, name in enumerate(["cube0_static", "cube1_static", "cube9_dynamic"]):
+            T = np.eye(4)  # on the table under the camera, +z face up
+            T[:3, :3] = layout.rpy_matrix(0, 0, 0.4 * i)
+            T[:3, 3] = T_cam[:3, 3] + T_cam[:3, :3] @ [0.08 * (i - 1), 0.04 * (i - 1), 0]
+            T[2, 3] = w.arena.block_size / 2
+            w.place_block(name, T)
+        robot.wait(0.5)
+        frame = robot.camera()
+        assert frame.image.shape == (448, 800, 3)
+        corners, ids, _ = det.detectMarkers(cv2.cvtColor(frame.image, cv2.COLOR_RGB2GRAY))
+        found = {} if ids is None else dict(zip(ids.ravel().tolist(), corners))
+        offsets = []
+        for name in ["cube0_static", "cube1_static", "cube9_dynamic"]:
+            block = w.blocks[name].block
+            tag = tags.tag_id(block, 0)
+            assert tag in found, f"tag {tag} of {name} not detected; found {sorted(found)}"
+            T_world_tag = w.block_pose(name) @ tags.T_block_tag(0, w.arena.block_size)
+            uv = camera.project(frame.K, T_world_base @ frame.T_base_camera,
+                                (T_world_tag @ square.T).T[:, :3])
+            offsets.append(found[tag][0] - uv)
+        offsets = np.concatenate(offsets)
+        assert np.all(np.abs(offsets.mean(axis=0)) < CORNER_MEAN_PX), offsets.mean(axis=0)
+        assert np.abs(offsets).max() < CORNER_MAX_PX, offsets
+
+
+def _min_jerk(qa, qb, speed=1.0, dt=1 / 240) -> Trajectory:
+    """A rest-to-rest quintic joint move peaking at `speed` [rad/s] on the longest joint."""
+    T = max(0.3, 1.875 * float(np.abs(qb - qa).max()) / speed)
+    n = int(math.ceil(T / dt)) + 1
+    s = np.linspace(0.0, 1.0, n)
+    dT = T / (n - 1)
+    p = 10 * s**3 - 15 * s**4 + 6 * s**5
+    v = (30 * s**2 - 60 * s**3 + 30 * s**4) / T
+    a = (60 * s - 180 * s**2 + 120 * s**3) / T**2
+    d = qb - qa
+    return Trajectory(dT, qa + np.outer(p, d), np.outer(v, d), np.outer(a, d))
+
+
+def _top_down(p, yaw) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, 0] = (math.cos(yaw), math.sin(yaw), 0.0)
+    T[:3, 2] = (0.0, 0.0, -1.0)
+    T[:3, 1] = np.cross(T[:3, 2], T[:3, 0])
+    T[:3, 3] = p
+    return T
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(120)
+def test_scripted_pick_and_place_lands_within_3mm():
+    """IK + min-jerk moves pick a static block and place it on the goal platform within 3 mm."""
+    from app.sim import SimRobot, SimWorld
+
+    with SimWorld(_settings(seed=2)) as w:
+        robot = SimRobot(w)
+        name = "cube2_static"
+        T_block = w.block_poses_local("blue")[name]
+        side = next(T_block[:3, i] for i in range(3) if abs(T_block[2, i]) < 0.5)
+        yaw = (math.atan2(side[1], side[0]) + math.pi / 4) % (math.pi / 2) - math.pi / 4
+
+        def move(p, speed=1.0):
+            q0 = robot.joint_state().q
+            q1 = kinematics.inverse(_top_down(p, yaw), q0)
+            result = robot.execute(_min_jerk(q0, q1, speed), deadline=robot.time() + 10.0)
+            assert result.ok, result
+
+        def T_tcp_block():
+            T_tcp = kinematics.forward(robot.joint_state().q)
+            return np.linalg.inv(T_tcp) @ w.block_poses_local("blue")[name]
+
+        grasp = T_block[:3, 3]
+        move(grasp + [0, 0, 0.08])
+        move(grasp, 0.3)
+        held = robot.gripper(0.0, 20.0, deadline=robot.time() + 2.0)
+        assert 0.045 < held.width < 0.055, held
+        grip = T_tcp_block()
+        move(grasp + [0, 0, 0.10], 0.3)
+        gx, gy = w.arena.goal_platform_xy
+        target = np.array([gx, gy, w.arena.platform_height + w.arena.block_size / 2])
+        move(target + [0, 0, 0.10])
+        slip = np.linalg.norm(T_tcp_block()[:3, 3] - grip[:3, 3])
+        assert slip < SLIP_ATOL, f"block slipped {slip * 1000:.2f} mm in the gripper"
+        move(target + [0, 0, 0.003], 0.3)
+        robot.gripper(0.08, 20.0, deadline=robot.time() + 2.0)
+        move(target + [0, 0, 0.10], 0.3)
+        robot.wait(0.5)
+        placed = w.block_poses_local("blue")[name][:3, 3]
+        assert np.linalg.norm(placed - target) < PLACE_ATOL, f"placed at {placed}, target {target}"
+        assert robot.safety_report()["violations"] == 0, robot.safety_report()
+        assert referee.score(w, "blue").total == 250
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(60)
+def test_compute_time_advances_the_clock_only_when_charged():
+    """Wall time spent between backend calls becomes backend time with sim.charge_compute."""
+    from app.sim import SimRobot, SimWorld
+
+    for charge in (True, False):
+        s = _settings(seed=0, charge_compute=charge)
+        with SimWorld(s, opponent=False) as w:
+            robot = SimRobot(w)
+            t0 = robot.time()
+            time.sleep(CHARGE_SLEEP_S)
+            advanced = robot.time() - t0
+            if charge:
+                assert advanced >= CHARGE_SLEEP_S - w.dt, advanced
+            else:
+                assert advanced == 0.0, advanced
