@@ -85,7 +85,7 @@ _L_EW = math.hypot(_A4, _D5)  # [m] elbow to wrist (joints 5/6 origin)
 _Q4_PHI = math.atan2(_A4 * (_D3 + _D5), _D3 * _D5 - _A4 * _A4)  # [rad] elbow-triangle offset
 _LO = tuple(float(v) for v in panda.Q_MIN)
 _HI = tuple(float(v) for v in panda.Q_MAX)
-Q7_STEP = 0.1  # [rad] coarsest spacing of the q7 search (then halves, then quarters)
+Q7_STEP = 0.1  # [rad] coarsest spacing of the q7 search (then halves, quarters, eighths)
 
 
 _DH = tuple(
@@ -103,12 +103,22 @@ def _chain(q) -> tuple[list, list, tuple, tuple]:
         cq, sq = math.cos(qi), math.sin(qi)
         # this joint's transform RotX(alpha) TransX(a) RotZ(q) TransZ(d), in the previous frame
         ty, tz = -d * sa, d * ca
-        px, py, pz = px + r00 * a + r01 * ty + r02 * tz, py + r10 * a + r11 * ty + r12 * tz, pz + r20 * a + r21 * ty + r22 * tz
+        px, py, pz = (
+            px + r00 * a + r01 * ty + r02 * tz,
+            py + r10 * a + r11 * ty + r12 * tz,
+            pz + r20 * a + r21 * ty + r22 * tz,
+        )
         u, v = sq * ca, sq * sa
         w, s = cq * ca, cq * sa
-        r00, r01, r02 = r00 * cq + r01 * u + r02 * v, -r00 * sq + r01 * w + r02 * s, -r01 * sa + r02 * ca
-        r10, r11, r12 = r10 * cq + r11 * u + r12 * v, -r10 * sq + r11 * w + r12 * s, -r11 * sa + r12 * ca
-        r20, r21, r22 = r20 * cq + r21 * u + r22 * v, -r20 * sq + r21 * w + r22 * s, -r21 * sa + r22 * ca
+        r00, r01, r02 = (
+            r00 * cq + r01 * u + r02 * v, r01 * w + r02 * s - r00 * sq, r02 * ca - r01 * sa
+        )
+        r10, r11, r12 = (
+            r10 * cq + r11 * u + r12 * v, r11 * w + r12 * s - r10 * sq, r12 * ca - r11 * sa
+        )
+        r20, r21, r22 = (
+            r20 * cq + r21 * u + r22 * v, r21 * w + r22 * s - r20 * sq, r22 * ca - r21 * sa
+        )
         origins.append((px, py, pz))
         axes.append((r02, r12, r22))
     p_tcp = (px + _D_7_TCP * r02, py + _D_7_TCP * r12, pz + _D_7_TCP * r22)
@@ -121,7 +131,7 @@ def _chain(q) -> tuple[list, list, tuple, tuple]:
 
 
 def jacobian(q) -> np.ndarray:
-    """Geometric Jacobian of the TCP in the base frame, (6, 7): linear rows first [m/rad], then angular."""
+    """Geometric Jacobian of the TCP in the base frame, (6, 7): linear rows [m/rad] first."""
     origins, axes, (px, py, pz), _ = _chain([float(v) for v in q])
     cols = []
     for (zx, zy, zz), (ox, oy, oz) in zip(axes, origins):
@@ -139,11 +149,12 @@ def pose_error(T_a, T_b) -> tuple[float, float]:
 
 
 def _frame7(target) -> tuple:
-    """Axes x7, y7, z7 and the origin of joint 7's frame for a TCP target (4, 4), as float tuples."""
+    """Axes x7, y7, z7 and the origin of joint 7's frame for a TCP target (4, 4), as tuples."""
     T = np.asarray(target, dtype=float)
-    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
-        raise IKError(f"target must be a finite (4, 4) pose, got shape {T.shape}")
-    (r00, r01, r02, px), (r10, r11, r12, py), (r20, r21, r22, pz), _ = T.tolist()
+    t = T.tolist()
+    if T.shape != (4, 4) or not math.isfinite(sum(t[0] + t[1] + t[2])):
+        raise IKError(f"target must be a finite (4, 4) pose, got {T.shape} {t}")
+    (r00, r01, r02, px), (r10, r11, r12, py), (r20, r21, r22, pz) = t[:3]
     # R_0_7 = R_0_tcp RotZ(-HAND_YAW): x7 = c x_tcp - s y_tcp, y7 = s x_tcp + c y_tcp
     x7 = (_CH * r00 - _SH * r01, _CH * r10 - _SH * r11, _CH * r20 - _SH * r21)
     y7 = (_SH * r00 + _CH * r01, _SH * r10 + _CH * r11, _SH * r20 + _CH * r21)
@@ -201,7 +212,8 @@ def _solve_q7(f7, q7: float, q1_hint: float, lo=_LO, hi=_HI) -> list[list[float]
                 shoulders = ((q1_hint, math.atan2(h, z3z)),)
             else:
                 q1 = math.atan2(z3y, z3x)
-                shoulders = ((q1, math.atan2(h, z3z)), (q1 - math.copysign(math.pi, q1), -math.atan2(h, z3z)))
+                q2 = math.atan2(h, z3z)
+                shoulders = ((q1, q2), (q1 - math.copysign(math.pi, q1), -q2))
             for q1, q2 in shoulders:
                 if not (lo[0] <= q1 <= hi[0] and lo[1] <= q2 <= hi[1]):
                     continue
@@ -213,8 +225,13 @@ def _solve_q7(f7, q7: float, q1_hint: float, lo=_LO, hi=_HI) -> list[list[float]
     return out
 
 
-def inverse_all(target, q7: float, *, margin: float = 0.0, q1_hint: float = 0.0) -> list[np.ndarray]:
-    """Every closed-form solution within the limits (shrunk by margin [rad]) for a fixed q7 [rad]."""
+def inverse_all(
+    target, q7: float, *, margin: float = 0.0, q1_hint: float = 0.0
+) -> list[np.ndarray]:
+    """Every closed-form solution within the limits (shrunk by margin [rad]) for fixed q7 [rad].
+
+    q1_hint [rad] is used for q1 when the upper arm is vertical (q1 and q3 share an axis).
+    """
     lo, hi = [v + margin for v in _LO], [v - margin for v in _HI]
     return [np.array(q) for q in _solve_q7(_frame7(target), float(q7), q1_hint, lo, hi)]
 
@@ -236,7 +253,9 @@ def _q7_order(q7_0: float, lo: float, hi: float):
     """q7 values [rad] to try: the seed's, then grids outward from it, each finer than the last."""
     yield q7_0
     n = int(max(q7_0 - lo, hi - q7_0) / Q7_STEP) + 1
-    for offsets in ((0.0,), (0.5,), (0.25, 0.75)):
+    for offsets in ((0.0,), (0.5,), (0.25, 0.75), (0.125, 0.375, 0.625, 0.875)):
+        if offsets == (0.5,):
+            yield from (lo, hi)
         for k in range(n + 1):
             for f in offsets:
                 for q7 in (q7_0 + (k + f) * Q7_STEP, q7_0 - (k + f) * Q7_STEP):
@@ -244,25 +263,30 @@ def _q7_order(q7_0: float, lo: float, hi: float):
                         yield q7
 
 
-def _residual(q, T) -> tuple[float, float]:
-    """Position [m] and rotation [rad] error of forward(q) against the target T."""
+def _residual(q, t) -> tuple[float, float]:
+    """Position [m] and rotation [rad] error of forward(q) against the target t (nested lists)."""
     _, _, p, r = _chain(q)
-    t = T.tolist()
     dp = math.dist(p, (t[0][3], t[1][3], t[2][3]))
-    tr = sum(r[3 * i + j] * t[i][j] for i in range(3) for j in range(3))
+    tr = (
+        r[0] * t[0][0] + r[1] * t[0][1] + r[2] * t[0][2]
+        + r[3] * t[1][0] + r[4] * t[1][1] + r[5] * t[1][2]
+        + r[6] * t[2][0] + r[7] * t[2][1] + r[8] * t[2][2]
+    )  # fmt: skip
     return dp, math.acos(max(-1.0, min(1.0, 0.5 * (tr - 1.0))))
 
 
-def inverse(target, seed, *, margin: float = 0.0, pos_tol: float = 1e-4, rot_tol: float = 1e-3) -> np.ndarray:
+def inverse(
+    target, seed, *, margin: float = 0.0, pos_tol: float = 1e-4, rot_tol: float = 1e-3
+) -> np.ndarray:
     """Joint angles (7,) [rad] within the limits (shrunk by margin) reaching the TCP pose target.
 
     Closed form with q7 as the free parameter, tried first at the seed's q7, then on grids
-    outward from it (spacing Q7_STEP, then halves and quarters); at the first q7 with a valid
+    outward from it (spacing Q7_STEP, then halves, quarters, eighths); at the first q7 with a valid
     solution, the one nearest the seed wins. Raises IKError with the reason when no solution
     within the limits reaches the target within pos_tol [m] and rot_tol [rad].
     """
     f7 = _frame7(target)
-    T = np.asarray(target, dtype=float)
+    t = np.asarray(target, dtype=float).tolist()
     seed = [float(v) for v in seed]
     lo, hi = [v + margin for v in _LO], [v - margin for v in _HI]
     if any(a > b for a, b in zip(lo, hi)):
@@ -270,7 +294,8 @@ def inverse(target, seed, *, margin: float = 0.0, pos_tol: float = 1e-4, rot_tol
     reach = math.dist(f7[3], (0.0, 0.0, _D1)) - _A7
     if reach > _L_SE + _L_EW:
         raise IKError(
-            f"target too far: its wrist is {reach:.3f} m from the shoulder, the arm reaches {_L_SE + _L_EW:.3f} m"
+            f"target too far: its wrist is {reach:.3f} m from the shoulder,"
+            f" the arm reaches {_L_SE + _L_EW:.3f} m"
         )
     rejected = 0
     for q7 in _q7_order(min(max(seed[6], lo[6]), hi[6]), lo[6], hi[6]):
@@ -278,13 +303,17 @@ def inverse(target, seed, *, margin: float = 0.0, pos_tol: float = 1e-4, rot_tol
         if not valid:
             continue
         q = min(valid, key=lambda s: sum((a - b) ** 2 for a, b in zip(s, seed)))
-        dp, dr = _residual(q, T)
+        dp, dr = _residual(q, t)
         if dp > pos_tol or dr > rot_tol:  # near a singularity: polish, then re-check
-            q = _newton(T, np.array(q), 3)
-            dp, dr = _residual(q, T)
+            q = _newton(target, np.array(q), 3)
+            dp, dr = _residual(q, t)
             if dp > pos_tol or dr > rot_tol or not within_limits(q, margin):
                 rejected += 1
                 continue
         return np.array(q)
-    why = f"{rejected} near-singular solutions missed the tolerance" if rejected else "none within the joint limits"
-    raise IKError(f"no q7 in [{lo[6]:.3f}, {hi[6]:.3f}] rad gives a solution: {why} (margin {margin} rad)")
+    why = "none within the joint limits"
+    if rejected:
+        why = f"{rejected} near-singular solutions missed the tolerance"
+    raise IKError(
+        f"no q7 in [{lo[6]:.3f}, {hi[6]:.3f}] rad gives a solution: {why} (margin {margin} rad)"
+    )
