@@ -26,6 +26,10 @@ REFINE_METHODS = {
 SUBPIX_WIN_PX = 3  # [px] half window of the sub-pixel corner search
 SUBPIX_MAX_ITER = 30  # [iterations]
 SUBPIX_EPS_PX = 0.01  # [px] corner refinement stops below this step
+# OpenCV groups candidates whose corners lie closer than this fraction of their perimeter and
+# keeps one: at the default 0.125 the tags on two adjacent faces of a block, seen edge-on
+# to each other, are grouped and the top tag is lost (measured). Low keeps both.
+MIN_MARKER_DISTANCE_RATE = 0.02  # [1]
 
 
 class PerceptionError(RuntimeError):
@@ -89,6 +93,7 @@ class TagDetector:
         params.cornerRefinementWinSize = SUBPIX_WIN_PX
         params.cornerRefinementMaxIterations = SUBPIX_MAX_ITER
         params.cornerRefinementMinAccuracy = SUBPIX_EPS_PX
+        params.minMarkerDistanceRate = MIN_MARKER_DISTANCE_RATE
         self._detector = cv2.aruco.ArucoDetector(aruco_dictionary(), params)
         self._object = tag_corners(tag_size)
 
@@ -119,12 +124,14 @@ class TagDetector:
         K = np.asarray(frame.K, dtype=float)
         if K.shape != (3, 3) or np.asarray(frame.T_base_camera).shape != (4, 4):
             raise PerceptionError("frame.K must be (3, 3) and frame.T_base_camera (4, 4)")
-        out = []
+        best: dict[int, TagObservation] = {}
         for tag, c in self.corners(frame.image):
             poses, errs = self.solve(c, K)
             if not poses or poses[0][2, 3] <= 0:
                 continue
+            if tag in best and best[tag].reprojection_px[0] <= errs[0]:
+                continue  # a second, worse candidate of one tag (a grazing view): keep the best
             block, face = block_of(tag)
-            out.append(TagObservation(tag, block, face, c, np.asarray(frame.T_base_camera, float),
-                                      K, tuple(poses), tuple(errs), float(frame.t)))
-        return out
+            best[tag] = TagObservation(tag, block, face, c, np.asarray(frame.T_base_camera, float),
+                                       K, tuple(poses), tuple(errs), float(frame.t))
+        return [best[k] for k in sorted(best)]

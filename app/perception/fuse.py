@@ -105,9 +105,10 @@ def estimate_block(obs: list[TagObservation], regions: Regions | None, tag_size:
                 if top is not None:
                     T_init = top[0]
                 break
-        T_fit, rms = refine_resting(T_init, kept, z_rest, tag_size, block_size)
+        T_fit, rms, used = refine_resting(T_init, kept, z_rest, tag_size, block_size)
         if rms <= REFINE_MAX_PX:
-            return BlockEstimate(obs[0].block, T_fit, t, n, rejected, rms, True)
+            return BlockEstimate(obs[0].block, T_fit, t, len(used),
+                                 rejected + n - len(used), rms, True)
     if free is not None and free[1] <= REFINE_MAX_PX:
         return BlockEstimate(obs[0].block, free[0], t, n, rejected, free[1], False)
     rms = min(o.reprojection_px[0] for o in kept)

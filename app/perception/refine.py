@@ -20,6 +20,8 @@ from app.tags import T_block_tag
 
 GN_ITERATIONS = 8  # [iterations] at most
 GN_STEP_TOL = 1e-7  # [m or rad] stop once a step is this small
+TAG_OUTLIER_PX = 1.0  # [px] a tag fitting worse than this ...
+TAG_OUTLIER_RATIO = 3.0  # [1] ... and this many times the median tag is dropped
 
 
 def block_corners(obs: list[TagObservation], tag_size: float, block_size: float):
@@ -69,12 +71,33 @@ def top_face_pose(o: TagObservation, z_top: float, tag_size: float, block_size: 
     return T_base_tag @ np.linalg.inv(T_block_tag(o.face, block_size)), rms
 
 
+def per_tag_rms(T: np.ndarray, obs: list[TagObservation], tag_size: float, block_size: float):
+    """[px] RMS corner reprojection error of each observation under block pose T."""
+    X, uv = block_corners(obs, tag_size, block_size)
+    res = uv - project(obs[0].K, np.linalg.inv(obs[0].T_base_camera), X @ T[:3, :3].T + T[:3, 3])
+    return np.sqrt(np.mean(np.sum(res**2, axis=1).reshape(-1, 4), axis=1))
+
+
 def refine_resting(T_init: np.ndarray, obs: list[TagObservation], z_centre: float,
                    tag_size: float, block_size: float):
-    """(T_base_block, rms_px): x, y, yaw fitted to all corners with the block upright at z_centre.
+    """(T_base_block, rms_px, kept obs): x, y, yaw fitted to the corners, block upright at z_centre.
 
     T_init's most vertical axis is snapped onto +z first; all observations share one camera.
+    A tag fitting much worse than the others (a sloppy grazing-angle detection) is dropped
+    and the fit repeated.
     """
+    T, rms = _fit_resting(T_init, obs, z_centre, tag_size, block_size)
+    if len(obs) > 1:
+        e = per_tag_rms(T, obs, tag_size, block_size)
+        worst = int(np.argmax(e))
+        if e[worst] > max(TAG_OUTLIER_PX, TAG_OUTLIER_RATIO * float(np.median(e))):
+            kept = [o for i, o in enumerate(obs) if i != worst]
+            T, rms = _fit_resting(T, kept, z_centre, tag_size, block_size)
+            return T, rms, kept
+    return T, rms, obs
+
+
+def _fit_resting(T_init, obs, z_centre, tag_size, block_size):
     R0 = snap_upright(T_init[:3, :3])
     X, uv = block_corners(obs, tag_size, block_size)
     K = obs[0].K

@@ -19,7 +19,9 @@ from app.perception.rotations import rot_z
 
 WIDTH, HEIGHT, HFOV_DEG = 800, 448, 78.0  # the wrist camera (DESIGN section 2)
 BACKGROUND = 90  # [grey level] of the empty scene
-FACE_SHADE = (0.8, 0.8, 0.8)  # white block colour
+FACE_SHADE = 0.8  # [1] white block albedo
+AMBIENT = 0.6  # [1] share of light that does not depend on the face's direction
+LIGHT = np.array([0.3, 0.2, 0.93]) / np.linalg.norm([0.3, 0.2, 0.93])  # towards the light, base
 NEAR = 0.05  # [m] faces closer than this are not drawn
 
 
@@ -95,8 +97,10 @@ def render(blocks: dict[int, np.ndarray], T_base_camera: np.ndarray, K: np.ndarr
             to_cam = -T[:3, 3]
             if to_cam @ T[:3, 2] <= 0:  # back face
                 continue
-            faces.append((float(np.linalg.norm(T[:3, 3])), tag_id(block, face), T))
-    for _, tag, T in sorted(faces, key=lambda f: -f[0]):
+            n_base = T_base_block[:3, :3] @ T_block_tag(face, block_size)[:3, 2]
+            light = AMBIENT + (1 - AMBIENT) * max(0.0, float(n_base @ LIGHT))
+            faces.append((float(np.linalg.norm(T[:3, 3])), tag_id(block, face), T, light))
+    for _, tag, T, light in sorted(faces, key=lambda f: -f[0]):
         tex = _texture(tag)
         P = tex.shape[0]
         h = block_size / 2
@@ -115,8 +119,7 @@ def render(blocks: dict[int, np.ndarray], T_base_camera: np.ndarray, K: np.ndarr
                       [0, -block_size / P, h - block_size / (2 * P)], [0, 0, 1.0]])
         Hm = Ks @ np.column_stack([T[:3, 0], T[:3, 1], T[:3, 3]]) @ A
         Hm = np.array([[1, 0, -x0], [0, 1, -y0], [0, 0, 1.0]]) @ Hm
-        shade = 255.0 * FACE_SHADE[0]
-        warped = cv2.warpPerspective(tex.astype(np.float32) * (shade / 255.0), Hm,
+        warped = cv2.warpPerspective(tex.astype(np.float32) * (FACE_SHADE * light), Hm,
                                      (x1 - x0, y1 - y0), flags=cv2.INTER_LINEAR,
                                      borderMode=cv2.BORDER_CONSTANT, borderValue=-1.0)
         mask = np.zeros((y1 - y0, x1 - x0), np.uint8)

@@ -1,0 +1,286 @@
+"""Perception: tag poses from synthetic images, face fusion, ghosts, the turntable tracker."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from app.perception import (
+    CUBE_SYMMETRIES, Perception, PerceptionError, Regions, TagDetector, TurntableError,
+    TurntableTracker, canonical_pose,
+)
+from app.perception import synth
+from app.perception.fuse import consensus, estimate_block
+from app.perception.rotations import (
+    angle_between, angle_modulo_symmetry, chordal_mean, rot_z, snap_upright, up_axis,
+)
+from settings.model import ArenaSettings
+
+ARENA = ArenaSettings()
+TAG_POS_TOL = 0.008  # [m] one tag, IPPE alone, 0.3-0.5 m away
+TAG_ROT_TOL = math.radians(4.0)  # [rad] one tag, IPPE alone (flips excluded by the view)
+REST_POS_TOL = 0.001  # [m] a resting block refined from its corners
+REST_ROT_TOL = math.radians(1.0)  # [rad] ditto
+CANON_POS_TOL = 0.001  # [m] the 24 orientations agree this well on the centre
+CANON_ROT_TOL = math.radians(1.0)  # [rad] and on the canonical rotation
+OMEGA_RTOL = 0.01  # [1] turntable angular velocity after 3 s of tracking
+PREDICT_TOL = 0.003  # [m] predicted turntable block position 2 s ahead
+ROT_ATOL = 1e-9  # [1] exact rotation algebra
+STATIC_XY = ((0.52, 0.13), (0.60, 0.21))  # [m] blue robot-local, on the static platform
+
+
+def _resting(xy, yaw, face):
+    return synth.resting_pose(xy, yaw, face, ARENA.platform_height, ARENA.block_size)
+
+
+def _view(target, distance=0.4, tilt_deg=25.0, azimuth=0.7):
+    return synth.orbit_camera(target, distance, math.radians(tilt_deg), azimuth)
+
+
+def _errors(T, T_true):
+    return (float(np.linalg.norm(T[:3, 3] - T_true[:3, 3])),
+            angle_modulo_symmetry(T[:3, :3], T_true[:3, :3]))
+
+
+# --- rotations -----------------------------------------------------------------------------
+
+def test_cube_symmetries_form_the_rotation_group():
+    """There are 24 distinct proper rotations, closed under composition."""
+    S = CUBE_SYMMETRIES
+    assert len(S) == 24
+    assert all(abs(np.linalg.det(x) - 1.0) < ROT_ATOL for x in S)
+    flat = {tuple(np.round(x).astype(int).ravel()) for x in S}
+    assert len(flat) == 24
+    for a in S[::5]:
+        for b in S[::7]:
+            assert tuple(np.round(a @ b).astype(int).ravel()) in flat
+
+
+def test_chordal_mean_of_symmetric_twins_is_the_rotation():
+    """Averaging a rotation's symmetric twins (modulo symmetry) gives the rotation back."""
+    R = rot_z(0.3) @ snap_upright(np.eye(3))
+    twins = [R @ S for S in CUBE_SYMMETRIES]
+    M = chordal_mean(twins, R_ref=R)
+    assert angle_between(M, R) < 1e-6
+
+
+def test_snap_upright_makes_one_axis_vertical_and_keeps_yaw():
+    """A slightly tilted rotation snaps to an axis exactly on +z, changing it by the tilt only."""
+    tilt = math.radians(5.0)
+    c, s = math.cos(tilt), math.sin(tilt)
+    Rx = np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
+    R = Rx @ rot_z(0.4)
+    snapped = snap_upright(R)
+    assert up_axis(snapped)[2] < 1e-9
+    assert angle_between(snapped, R) == pytest.approx(tilt, abs=1e-9)
+
+
+# --- detection -----------------------------------------------------------------------------
+
+def test_single_tag_pose_from_a_synthetic_image():
+    """Each tag seen in a render gives the block pose within the IPPE tolerance."""
+    T_true = _resting(STATIC_XY[0], 0.5, 0)
+    T_cam = _view((*STATIC_XY[0], 0.225), 0.35, 30.0)
+    frame = synth.frame({0: T_true}, T_cam)
+    obs = TagDetector(ARENA.tag_size, ARENA.block_size).detect(frame)
+    assert {o.tag for o in obs} >= {0}, "the top tag was not detected"
+    for o in obs:
+        d, a = _errors(o.T_base_block(0), T_true)
+        assert d < TAG_POS_TOL, f"tag {o.tag}: {d * 1000:.1f} mm"
+        assert a < TAG_ROT_TOL, f"tag {o.tag}: {math.degrees(a):.1f} deg"
+
+
+@pytest.mark.parametrize("face", range(6))
+def test_resting_block_refined_to_a_millimetre(face):
+    """A resting block with any face up is located within REST_POS_TOL / REST_ROT_TOL."""
+    rng = np.random.default_rng(face)
+    T_true = _resting(STATIC_XY[1], rng.uniform(0, 2 * np.pi), face)
+    T_cam = _view((*STATIC_XY[1], 0.225), rng.uniform(0.3, 0.5), rng.uniform(0, 40),
+                  rng.uniform(0, 2 * np.pi))
+    frame = synth.frame({1: T_true}, T_cam, noise=2.0, rng=rng)
+    (est,) = Perception(ARENA, "blue").estimate(frame)
+    d, a = _errors(est.T_base_block, T_true)
+    assert est.resting
+    assert d < REST_POS_TOL, f"face {face} up: {d * 1000:.2f} mm"
+    assert a < REST_ROT_TOL, f"face {face} up: {math.degrees(a):.2f} deg"
+
+
+def test_detector_rejects_a_bad_refinement_name():
+    """An unknown corner refinement method is refused with the valid names."""
+    with pytest.raises(PerceptionError, match="subpix"):
+        TagDetector(refine="bogus")
+
+
+# --- fusion --------------------------------------------------------------------------------
+
+def test_all_24_orientations_give_the_same_canonical_block():
+    """The same cube in space, with any of its 24 orientations, has one canonical estimate."""
+    T0 = _resting(STATIC_XY[0], 0.2, 0)
+    T_cam = _view((*STATIC_XY[0], 0.225), 0.35, 30.0, 2.0)
+    P = Perception(ARENA, "blue")
+    want = canonical_pose(T0)
+    for k, S in enumerate(CUBE_SYMMETRIES):
+        T = T0.copy()
+        T[:3, :3] = T0[:3, :3] @ S
+        (est,) = P.estimate(synth.frame({2: T}, T_cam))
+        got = canonical_pose(est.T_base_block)
+        np.testing.assert_allclose(got[:3, 3], want[:3, 3], atol=CANON_POS_TOL,
+                                   err_msg=f"orientation {k}")
+        assert angle_between(got[:3, :3], want[:3, :3]) < CANON_ROT_TOL, f"orientation {k}"
+
+
+def _tilted(T_camera_tag, angle):
+    out = T_camera_tag.copy()
+    c, s = math.cos(angle), math.sin(angle)
+    out[:3, :3] = out[:3, :3] @ np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
+    return out
+
+
+def test_a_flipped_face_is_rejected_by_the_other_faces():
+    """A tag whose both hypotheses are 40 degrees off is dropped; the block stays right."""
+    T_true = _resting(STATIC_XY[0], 0.9, 3)
+    T_cam = _view((*STATIC_XY[0], 0.225), 0.35, 35.0, 0.3)
+    obs = TagDetector().detect(synth.frame({0: T_true}, T_cam))
+    assert len(obs) >= 3, "this view should show three faces"
+    bad = replace(obs[0], T_camera_tag=tuple(_tilted(T, math.radians(40)) for T in obs[0].T_camera_tag))
+    T, kept, rejected = consensus([bad, *obs[1:]], ARENA.block_size)
+    assert rejected == 1 and bad not in kept
+    assert _errors(T, T_true)[1] < TAG_ROT_TOL
+
+
+def test_gravity_picks_the_upright_hypothesis_of_a_lone_tag():
+    """When IPPE ranks a 30-degree flip first, the upright second hypothesis is chosen."""
+    T_true = _resting(STATIC_XY[0], 0.4, 0)
+    T_cam = _view((*STATIC_XY[0], 0.225), 0.4, 10.0)
+    obs = [o for o in TagDetector().detect(synth.frame({0: T_true}, T_cam)) if o.face == 0]
+    good = obs[0].T_camera_tag[0]
+    flipped = replace(obs[0], T_camera_tag=(_tilted(good, math.radians(30)), good),
+                      reprojection_px=(0.1, 0.3))
+    est = estimate_block([flipped], None, ARENA.tag_size, ARENA.block_size)
+    assert _errors(est.T_base_block, T_true)[1] < TAG_ROT_TOL
+
+
+# --- ghosts and tracks ---------------------------------------------------------------------
+
+def test_a_block_seen_in_one_frame_only_is_not_confirmed():
+    """One frame gives a raw detection but no confirmed block; a second agreeing frame does."""
+    T_true = _resting(STATIC_XY[0], 0.3, 0)
+    P = Perception(ARENA, "blue")
+    raw = P.update(synth.frame({1: T_true}, _view((*STATIC_XY[0], 0.225)), t=1.0))
+    assert [d.name for d in raw] == ["cube1_static"]
+    assert P.blocks(now=1.0) == {}
+    P.update(synth.frame({1: T_true}, _view((*STATIC_XY[0], 0.225), 0.45, 15.0, 2.0), t=1.5))
+    confirmed = P.blocks(now=1.5)
+    assert list(confirmed) == ["cube1_static"]
+    assert confirmed["cube1_static"].frames == 2
+    assert 0 < confirmed["cube1_static"].confidence <= 1
+
+
+def test_a_block_outside_the_regions_is_not_confirmed():
+    """A block between the platforms is detected every frame but never returned by blocks()."""
+    xy = (0.35, 0.0)
+    T_true = _resting(xy, 0.3, 0)
+    P = Perception(ARENA, "blue")
+    for t in (0.0, 0.5, 1.0):
+        assert P.update(synth.frame({2: T_true}, _view((*xy, 0.225)), t=t))
+    assert P.blocks(now=1.0) == {}
+    assert P.track("cube2_static").frames == 3
+
+
+def test_a_moved_block_follows_its_newest_confirmed_pose():
+    """After two frames at a new place a block is reported there; one stray frame is ignored."""
+    A, B = _resting(STATIC_XY[0], 0.3, 0), _resting(STATIC_XY[1], 1.0, 0)
+    view = _view((0.56, 0.17, 0.225), 0.45, 10.0)
+    P = Perception(ARENA, "blue")
+    for t, T in ((0.0, A), (0.5, A), (1.0, A), (1.5, B)):
+        P.update(synth.frame({3: T}, view, t=t))
+    assert _errors(P.blocks()["cube3_static"].T_base_block, A)[0] < REST_POS_TOL
+    P.update(synth.frame({3: B}, view, t=2.0))
+    assert _errors(P.blocks()["cube3_static"].T_base_block, B)[0] < REST_POS_TOL
+    P.forget("cube3_static")
+    assert P.blocks() == {}
+
+
+def test_red_team_regions_mirror_blue():
+    """The red team's static platform is the blue one mirrored in y, and its turntable too."""
+    blue, red = Regions(ARENA, "blue"), Regions(ARENA, "red")
+    assert red.all[0].centre == (blue.all[0].centre[0], -blue.all[0].centre[1])
+    assert red.turntable_centre[1] == pytest.approx(-blue.turntable_centre[1])
+    with pytest.raises(ValueError, match="team"):
+        Perception(ARENA, "green")
+
+
+# --- the turntable -------------------------------------------------------------------------
+
+def _spin_samples(tracker, omega, names_angles, radius, times, noise, rng, centre):
+    for t in times:
+        for name, a0 in names_angles:
+            a = a0 + omega * t
+            T = np.eye(4)
+            T[:3, :3] = rot_z(a)
+            T[:3, 3] = [centre[0] + radius * math.cos(a) + rng.normal(0, noise),
+                        centre[1] + radius * math.sin(a) + rng.normal(0, noise), 0.225]
+            tracker.add(name, t, T)
+
+
+def test_turntable_estimate_converges_to_the_true_angular_velocity():
+    """3 s of 10 Hz samples of three blocks (0.5 mm noise) give omega within 1%."""
+    rng = np.random.default_rng(4)
+    centre, omega, r = (0.0, -0.99), 0.0523, 0.2413
+    tr = TurntableTracker(centre, omega_prior=0.0)
+    _spin_samples(tr, omega, [("a", 0.1), ("b", 2.0), ("c", -2.5)], r, np.arange(0, 3.0, 0.1),
+                  0.0005, rng, centre)
+    assert tr.omega == pytest.approx(omega, rel=OMEGA_RTOL)
+    assert tr.omega_sigma < OMEGA_RTOL * omega
+    T, sigma = tr.predict("b", 5.0)
+    a = 2.0 + omega * 5.0
+    want = np.array([centre[0] + r * math.cos(a), centre[1] + r * math.sin(a)])
+    assert np.linalg.norm(T[:2, 3] - want) < PREDICT_TOL
+    assert 0 < sigma < PREDICT_TOL
+
+
+def test_turntable_unwraps_angles_across_pi():
+    """A block crossing the -x axis (angle +-pi) still gives the right angular velocity."""
+    rng = np.random.default_rng(5)
+    centre, omega = (0.0, 0.99), 0.0523
+    tr = TurntableTracker(centre, omega_prior=omega)
+    _spin_samples(tr, omega, [("x", math.pi - 0.05)], 0.24, np.arange(0, 3.0, 0.1), 0.0002,
+                  rng, centre)
+    assert tr.omega == pytest.approx(omega, rel=OMEGA_RTOL)
+    assert tr.angle("x", 3.0) > math.pi  # unwrapped, not jumped back by 2 pi
+
+
+def test_turntable_refuses_unknown_blocks_and_old_samples():
+    """Predicting an unseen block or adding an out-of-order sample raises a helpful error."""
+    tr = TurntableTracker((0.0, -0.99))
+    with pytest.raises(TurntableError, match="cube9_dynamic"):
+        tr.predict("cube9_dynamic", 1.0)
+    T = np.eye(4)
+    T[:3, 3] = [0.24, -0.99, 0.225]
+    tr.add("a", 1.0, T)
+    with pytest.raises(ValueError, match="older"):
+        tr.add("a", 0.5, T)
+
+
+def test_turntable_blocks_are_fused_in_the_rotating_frame():
+    """Frames of a turning block over 2 s fuse to its pose at the newest frame, not a smear."""
+    arena = ArenaSettings()
+    centre = np.array([0.0, -arena.base_world_y])
+    P = Perception(arena, "blue")
+    T0 = _resting((0.0, 0.0), 0.2, 0)
+    r, a0 = 0.2413, 1.3
+    truth = None
+    for t in np.arange(0.0, 2.01, 0.25):
+        a = a0 + arena.turntable_speed * t
+        truth = T0.copy()
+        truth[:3, :3] = rot_z(a) @ T0[:3, :3]
+        truth[:2, 3] = centre + r * np.array([math.cos(a), math.sin(a)])
+        P.update(synth.frame({9: truth}, _view(truth[:3, 3], 0.4, 20.0, 0.5), t=float(t)))
+    d = P.blocks()["cube9_dynamic"]
+    assert d.frames == 9 and d.kind == "dynamic"
+    assert _errors(d.T_base_block, truth)[0] < REST_POS_TOL
+    T_pred, _ = P.predict("cube9_dynamic", 2.0)
+    assert _errors(T_pred, truth)[0] < REST_POS_TOL
