@@ -253,14 +253,14 @@ def _q7_order(q7_0: float, lo: float, hi: float):
     """q7 values [rad] to try: the seed's, then grids outward from it, each finer than the last."""
     yield q7_0
     n = int(max(q7_0 - lo, hi - q7_0) / Q7_STEP) + 1
-    for offsets in ((0.0,), (0.5,), (0.25, 0.75), (0.125, 0.375, 0.625, 0.875)):
-        if offsets == (0.5,):
-            yield from (lo, hi)
+    for level, offsets in enumerate(((0.0,), (0.5,), (0.25, 0.75), (0.125, 0.375, 0.625, 0.875))):
         for k in range(n + 1):
             for f in offsets:
                 for q7 in (q7_0 + (k + f) * Q7_STEP, q7_0 - (k + f) * Q7_STEP):
                     if (k or f) and lo <= q7 <= hi:
                         yield q7
+        if level == 0:
+            yield from (lo, hi)  # valid q7 intervals can be narrow and hug a limit
 
 
 def _residual(q, t) -> tuple[float, float]:
@@ -288,6 +288,8 @@ def inverse(
     f7 = _frame7(target)
     t = np.asarray(target, dtype=float).tolist()
     seed = [float(v) for v in seed]
+    if len(seed) != 7:
+        raise IKError(f"seed must have 7 joint angles, got {len(seed)}")
     lo, hi = [v + margin for v in _LO], [v - margin for v in _HI]
     if any(a > b for a, b in zip(lo, hi)):
         raise IKError(f"margin {margin} rad leaves no joint range")
