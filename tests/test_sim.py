@@ -228,14 +228,17 @@ def test_same_seed_same_world_and_turntable_carries_blocks_120s():
 
 @pytest.mark.slow
 @pytest.mark.timeout(120)
-def test_camera_projection_matches_pinhole_model():
+@pytest.mark.parametrize("renderer", ["tiny", "egl"])
+def test_camera_projection_matches_pinhole_model(renderer):
     """Tag corners detected in a wrist frame land where K and T_base_camera project them."""
     from app.sim import SimRobot, SimWorld
 
     params = cv2.aruco.DetectorParameters()
     params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
     det = cv2.aruco.ArucoDetector(tags.aruco_dictionary(), params)
-    with SimWorld(_settings(seed=1), opponent=False) as w:
+    with SimWorld(_settings(seed=1, renderer=renderer), opponent=False) as w:
+        if renderer == "egl" and w.egl_plugin < 0:
+            pytest.skip("the EGL plugin does not load here (TinyRenderer is the fallback)")
         s = w.arena.tag_size / 2
         square = np.array([[-s, s, 0, 1], [s, s, 0, 1], [s, -s, 0, 1], [-s, -s, 0, 1]], float)
         robot = SimRobot(w)

@@ -16,8 +16,8 @@ import pybullet as pb
 
 NEAR = 0.1  # [m] clipping planes, DESIGN section 2
 FAR = 8.0  # [m]
-CX_OFFSET = 0.0  # [px] principal point minus W/2
-CY_OFFSET = -1.0  # [px] principal point minus H/2 (TinyRenderer's measured quirk)
+# [px] principal point minus (W/2, H/2), per renderer: TinyRenderer's image sits a pixel high.
+PRINCIPAL_OFFSET = {"tiny": (0.0, -1.0), "egl": (-0.5, -0.5)}  # both measured (tag corners)
 
 log = logging.getLogger(__name__)
 
@@ -27,12 +27,11 @@ def vertical_fov_deg(width: int, height: int, hfov_deg: float) -> float:
     return math.degrees(2 * math.atan(math.tan(math.radians(hfov_deg) / 2) * height / width))
 
 
-def intrinsics(width: int, height: int, hfov_deg: float) -> np.ndarray:
-    """(3, 3) K [px] of the rendered images (square pixels)."""
+def intrinsics(width: int, height: int, hfov_deg: float, renderer: str = "tiny") -> np.ndarray:
+    """(3, 3) K [px] of the images `renderer` ("tiny" or "egl") draws (square pixels)."""
     f = (width / 2) / math.tan(math.radians(hfov_deg) / 2)
-    return np.array(
-        [[f, 0.0, width / 2 + CX_OFFSET], [0.0, f, height / 2 + CY_OFFSET], [0.0, 0.0, 1.0]]
-    )
+    cx, cy = PRINCIPAL_OFFSET[renderer]
+    return np.array([[f, 0.0, width / 2 + cx], [0.0, f, height / 2 + cy], [0.0, 0.0, 1.0]])
 
 
 def project(K: np.ndarray, T_world_camera: np.ndarray, points_world) -> np.ndarray:
@@ -55,37 +54,42 @@ def view_matrix(T_world_camera: np.ndarray) -> list[float]:
     return list(pb.computeViewMatrix(eye.tolist(), (eye + forward).tolist(), up.tolist()))
 
 
+def load_egl(client, kind: str) -> int:
+    """Load the EGL renderer plugin when `kind` asks for it ("egl", "auto"): its id, or -1.
+
+    Call it before creating any body: the plugin only draws shapes made after it loaded.
+    Falls back (-1, with a warning) when the plugin or a driver is missing.
+    """
+    if kind not in ("egl", "auto"):
+        return -1
+    try:
+        egl = pkgutil.get_loader("eglRenderer")
+        plugin = -1
+        if egl is not None:
+            plugin = int(client.loadPlugin(egl.get_filename(), "_eglRendererPlugin"))
+    except Exception as e:  # a missing driver must not end the match
+        log.warning("EGL plugin failed: %s", e)
+        plugin = -1
+    if plugin < 0:
+        log.warning("EGL renderer did not load; falling back to TinyRenderer")
+    return plugin
+
+
 class Renderer:
     """Renders frames in one client with TinyRenderer, or EGL when asked and it loads."""
 
-    def __init__(self, client, width: int, height: int, hfov_deg: float, kind: str = "tiny"):
+    def __init__(self, client, width: int, height: int, hfov_deg: float, egl_plugin: int = -1):
+        """`egl_plugin`: id from `load_egl` (loaded before any body was made), -1 for tiny."""
         self.p = client
         self.width, self.height = width, height
-        self.K = intrinsics(width, height, hfov_deg)
+        self.kind = "egl" if egl_plugin >= 0 else "tiny"
+        self.K = intrinsics(width, height, hfov_deg, self.kind)
         self.projection = list(
             pb.computeProjectionMatrixFOV(
                 fov=vertical_fov_deg(width, height, hfov_deg), aspect=width / height,
                 nearVal=NEAR, farVal=FAR,
             )
         )
-        self.kind = "tiny"
-        self._plugin = -1
-        if kind in ("egl", "auto"):
-            self._plugin = self._load_egl()
-            if self._plugin >= 0:
-                self.kind = "egl"
-            else:
-                log.warning("EGL renderer did not load; falling back to TinyRenderer")
-
-    def _load_egl(self) -> int:
-        try:
-            egl = pkgutil.get_loader("eglRenderer")
-            if egl is None:
-                return -1
-            return int(self.p.loadPlugin(egl.get_filename(), "_eglRendererPlugin"))
-        except Exception as e:  # a missing driver must not end the match
-            log.warning("EGL plugin failed: %s", e)
-            return -1
 
     def render(self, T_world_camera: np.ndarray) -> np.ndarray:
         """(H, W, 3) uint8 RGB image seen from T_world_camera (OpenCV axes)."""
@@ -97,11 +101,3 @@ class Renderer:
         )
         img = np.asarray(rgba, dtype=np.uint8).reshape(self.height, self.width, 4)
         return np.ascontiguousarray(img[:, :, :3])
-
-    def close(self) -> None:
-        if self._plugin >= 0:
-            try:
-                self.p.unloadPlugin(self._plugin)
-            except pb.error:
-                pass
-            self._plugin = -1

@@ -64,7 +64,7 @@ class SimRobot:
         self.substeps = max(1, int(round(s.sim.physics_hz / s.robot.control_hz)))
         self.monitor = SafetyMonitor(world, self.team, s.safety.floor_z, s.safety.joint_margin)
         self.renderer = Renderer(world.p, s.sim.camera_width, s.sim.camera_height,
-                                 s.sim.camera_hfov_deg, s.sim.renderer)
+                                 s.sim.camera_hfov_deg, world.egl_plugin)
         self.T_ee_camera = panda.T_EE_CAMERA.copy()
         self.T_ee_camera[:3, 3] += (s.offsets.camera_x, s.offsets.camera_y, s.offsets.camera_z)
         self.charge_compute = s.sim.charge_compute
@@ -234,6 +234,3 @@ class SimRobot:
 
     def safety_report(self) -> dict:
         return self.monitor.report()
-
-    def close(self) -> None:
-        self.renderer.close()

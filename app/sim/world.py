@@ -17,7 +17,7 @@ import pybullet_data
 from pybullet_utils.bullet_client import BulletClient
 
 from app.robot import BackendError
-from app.sim import assets, layout
+from app.sim import assets, camera, layout
 from motion import kinematics, panda
 from settings.model import Settings
 
@@ -68,6 +68,7 @@ class SimWorld:
         self.p = BulletClient(connection_mode=pb.GUI if self.gui else pb.DIRECT)
         self._wall0 = _time.perf_counter()
         p = self.p
+        self.egl_plugin = camera.load_egl(p, settings.sim.renderer)  # before any body
         p.setAdditionalSearchPath(pybullet_data.getDataPath())
         p.setGravity(0, 0, -9.81)
         p.setPhysicsEngineParameter(
@@ -230,6 +231,9 @@ class SimWorld:
 
     def close(self) -> None:
         try:
+            if self.egl_plugin >= 0:
+                self.p.unloadPlugin(self.egl_plugin)
+                self.egl_plugin = -1
             self.p.disconnect()
         except pb.error:
             pass
