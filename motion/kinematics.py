@@ -225,6 +225,14 @@ def _solve_q7(f7, q7: float, q1_hint: float, lo=_LO, hi=_HI) -> list[list[float]
     return out
 
 
+def _shrunk(margin: float) -> tuple[list[float], list[float]]:
+    """Joint limits [rad] shrunk by margin [rad]; IKError when that leaves no range."""
+    lo, hi = [v + margin for v in _LO], [v - margin for v in _HI]
+    if any(a > b for a, b in zip(lo, hi)):
+        raise IKError(f"margin {margin} rad leaves no joint range")
+    return lo, hi
+
+
 def inverse_all(
     target, q7: float, *, margin: float = 0.0, q1_hint: float = 0.0
 ) -> list[np.ndarray]:
@@ -232,7 +240,7 @@ def inverse_all(
 
     q1_hint [rad] is used for q1 when the upper arm is vertical (q1 and q3 share an axis).
     """
-    lo, hi = [v + margin for v in _LO], [v - margin for v in _HI]
+    lo, hi = _shrunk(margin)
     return [np.array(q) for q in _solve_q7(_frame7(target), float(q7), q1_hint, lo, hi)]
 
 
@@ -287,12 +295,10 @@ def inverse(
     """
     f7 = _frame7(target)
     t = np.asarray(target, dtype=float).tolist()
-    seed = [float(v) for v in seed]
+    seed = np.asarray(seed, dtype=float).ravel().tolist()
     if len(seed) != 7:
         raise IKError(f"seed must have 7 joint angles, got {len(seed)}")
-    lo, hi = [v + margin for v in _LO], [v - margin for v in _HI]
-    if any(a > b for a, b in zip(lo, hi)):
-        raise IKError(f"margin {margin} rad leaves no joint range")
+    lo, hi = (_LO, _HI) if margin == 0.0 else _shrunk(margin)
     reach = math.dist(f7[3], (0.0, 0.0, _D1)) - _A7
     if reach > _L_SE + _L_EW:
         raise IKError(
