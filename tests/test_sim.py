@@ -85,8 +85,9 @@ def test_layout_follows_section_one(seed):
 def test_cube_mesh_maps_each_face_texture_upright():
     """On every face the texture's right edge is the tag's +x and its top edge the tag's +y."""
     text = assets.cube_obj(0.05, "x.mtl", 100)
-    v = np.array([list(map(float, l.split()[1:])) for l in text.splitlines() if l.startswith("v ")])
-    vt = np.array([list(map(float, l.split()[1:])) for l in text.splitlines() if l.startswith("vt ")])
+    rows = [line.split() for line in text.splitlines()]
+    v = np.array([list(map(float, r[1:])) for r in rows if r and r[0] == "v"])
+    vt = np.array([list(map(float, r[1:])) for r in rows if r and r[0] == "vt"])
     for f in range(tags.FACES):
         T = tags.T_block_tag(f, 0.05)
         local = (v[4 * f : 4 * f + 4] - T[:3, 3]) @ T[:3, :2]  # (tag x, tag y) of each corner
@@ -98,7 +99,7 @@ def test_cube_mesh_maps_each_face_texture_upright():
 
 
 def test_atlas_faces_decode_as_their_tags():
-    """Each sixth of a block's atlas decodes as tag 6 * block + face (dynamic tint included)."""
+    """Each sixth of a block's atlas decodes as tag 6 * block + face (yellow tint included)."""
     det = cv2.aruco.ArucoDetector(tags.aruco_dictionary())
     for block in (0, 9):
         atlas = assets.atlas_image(block, 0.03773, 0.05)
@@ -111,7 +112,7 @@ def test_atlas_faces_decode_as_their_tags():
 
 
 def test_intrinsics_convert_horizontal_fov():
-    """78 degrees horizontal at 800 x 448 gives fx = fy = 493.9 px and a 48.8 degree vertical fov."""
+    """78 degrees horizontal at 800 x 448 gives fx = fy = 493.9 px and 48.8 degrees vertically."""
     K = camera.intrinsics(800, 448, 78.0)
     assert_allclose([K[0, 0], K[1, 1]], [493.9, 493.9], atol=FX_ATOL)
     assert_allclose(camera.vertical_fov_deg(800, 448, 78.0), 48.8, atol=VFOV_ATOL)

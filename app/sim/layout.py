@@ -88,7 +88,8 @@ def arena_blocks(arena: ArenaSettings, seed: int) -> list[BlockSpec]:
     h = arena.block_size / 2
     out: list[BlockSpec] = []
     grid = [(-1, -1), (-1, 1), (1, -1), (1, 1)]
-    for team, blocks in (("blue", tags.team_static_blocks("blue")), ("red", tags.team_static_blocks("red"))):
+    for team in TEAMS:  # blue first: blocks 0-3, then red 4-7
+        blocks = tags.team_static_blocks(team)
         cx, cy = static_platform_xy(arena, team)
         for block, (gx, gy) in zip(blocks, grid):
             nx, ny = rng.uniform(-arena.static_noise, arena.static_noise, 2)
@@ -98,7 +99,8 @@ def arena_blocks(arena: ArenaSettings, seed: int) -> list[BlockSpec]:
             out.append(BlockSpec(block, tags.block_name(block), "static", T))
     for i in range(arena.dynamic_count):
         block = tags.DYNAMIC_BLOCKS[i]
-        angle = 2 * math.pi * i / 8 + rng.uniform(-arena.dynamic_angle_noise, arena.dynamic_angle_noise)
+        noise = arena.dynamic_angle_noise
+        angle = 2 * math.pi * i / 8 + rng.uniform(-noise, noise)
         radius = arena.dynamic_radius + rng.uniform(
             -arena.dynamic_radius_noise, arena.dynamic_radius_noise
         )

@@ -105,7 +105,8 @@ class SafetyMonitor:
             key = ("contact", link, other)
             active.add(key)
             if key not in self._active:
-                self._breach(t, "contact", f"link {link} touches {self.world.names.get(other, other)}")
+                what = self.world.names.get(other, other)
+                self._breach(t, "contact", f"link {link} touches {what}")
         self._active = active
         return contacts
 
