@@ -1,0 +1,135 @@
+"""`python -m app eval`: many matches in a process pool, one summary per seed, an aggregate.
+
+A crash in one match is caught in its worker and recorded in its row (`error`); the others go
+on. Each worker builds its own simulator (nothing is shared between processes).
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import multiprocessing as mp
+import statistics
+import sys
+import time
+import traceback
+from typing import Any, Callable, TextIO
+
+from settings.model import Settings
+
+SUMMARY_KEYS = ("seed", "team", "strategy", "score", "stacked", "elapsed_s", "wall_s", "safety")
+
+
+def summarize(report: dict[str, Any]) -> dict[str, Any]:
+    """One eval row from a match report (DESIGN section 5)."""
+    row = {k: report.get(k) for k in SUMMARY_KEYS}
+    row["error"] = None
+    return row
+
+
+def _play_one(settings_json: str, seed: int) -> dict[str, Any]:
+    """Worker: one match; never raises (a crash becomes the row's error)."""
+    from app.match import play
+
+    settings = Settings.model_validate_json(settings_json).model_copy(update={"seed": seed})
+    start = time.perf_counter()
+    try:
+        return summarize(play(settings))
+    except Exception as exc:  # recorded, not re-raised: one crash must not stop the others
+        return {
+            "seed": seed, "team": settings.team, "strategy": settings.strategy.name,
+            "score": 0, "stacked": {"static": 0, "dynamic": 0}, "elapsed_s": None,
+            "wall_s": round(time.perf_counter() - start, 2), "safety": None,
+            "error": f"{type(exc).__name__}: {exc}",
+            "traceback": traceback.format_exc(limit=8),
+        }
+
+
+def aggregate(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    scores = [r["score"] for r in runs if r["error"] is None]
+    violations = sum((r.get("safety") or {}).get("violations", 0) for r in runs)
+    return {
+        "mean": statistics.fmean(scores) if scores else 0.0,
+        "median": statistics.median(scores) if scores else 0.0,
+        "min": min(scores) if scores else 0,
+        "max": max(scores) if scores else 0,
+        "crashes": sum(1 for r in runs if r["error"] is not None),
+        "violations": violations,
+        "all_static": sum(1 for r in runs if (r.get("stacked") or {}).get("static", 0) >= 4),
+    }
+
+
+class Progress:
+    """One updating bar on a terminal; a line per finished match otherwise."""
+
+    def __init__(self, total: int, stream: TextIO = sys.stderr):
+        self.total, self.done, self.stream = total, 0, stream
+        self.tty = stream.isatty()
+
+    def step(self, row: dict[str, Any]) -> None:
+        self.done += 1
+        status = f"seed {row['seed']}: {row['score']}" + (" CRASH" if row["error"] else "")
+        if self.tty:
+            filled = int(30 * self.done / self.total)
+            self.stream.write(
+                f"\r[{'#' * filled}{'.' * (30 - filled)}] {self.done}/{self.total}  {status:<24}"
+            )
+            if self.done == self.total:
+                self.stream.write("\n")
+        else:
+            self.stream.write(f"eval {self.done}/{self.total} {status}\n")
+        self.stream.flush()
+
+
+def run(
+    settings: Settings,
+    seeds: range,
+    workers: int,
+    worker: Callable[[str, int], dict[str, Any]] = _play_one,
+) -> dict[str, Any]:
+    """All seeds' matches; returns the eval JSON of DESIGN section 5."""
+    blob = settings.model_dump_json()
+    progress = Progress(len(seeds))
+    rows: dict[int, dict[str, Any]] = {}
+    if workers == 1:
+        for s in seeds:
+            rows[s] = worker(blob, s)
+            progress.step(rows[s])
+    else:
+        ctx = mp.get_context("spawn")
+        with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+            futures = {pool.submit(worker, blob, s): s for s in seeds}
+            for fut in cf.as_completed(futures):
+                s = futures[fut]
+                try:
+                    rows[s] = fut.result()
+                except Exception as exc:  # the worker process itself died
+                    rows[s] = {"seed": s, "team": settings.team,
+                               "strategy": settings.strategy.name, "score": 0,
+                               "stacked": {"static": 0, "dynamic": 0}, "elapsed_s": None,
+                               "wall_s": None, "safety": None,
+                               "error": f"worker died: {type(exc).__name__}: {exc}"}
+                progress.step(rows[s])
+    runs = [rows[s] for s in seeds]
+    return {"runs": runs, "summary": aggregate(runs)}
+
+
+def table(result: dict[str, Any]) -> str:
+    """A short terminal table of an eval result."""
+    lines = [f"{'seed':>5} {'score':>7} {'static':>6} {'dyn':>4} {'match s':>8} {'wall s':>7}  error"]
+    for r in result["runs"]:
+        st = r.get("stacked") or {}
+        lines.append(
+            f"{r['seed']:>5} {r['score']:>7} {st.get('static', 0):>6} {st.get('dynamic', 0):>4} "
+            f"{_fmt(r.get('elapsed_s')):>8} {_fmt(r.get('wall_s')):>7}  {r['error'] or ''}"
+        )
+    s = result["summary"]
+    lines.append(
+        f"mean {s['mean']:.0f}  median {s['median']:.0f}  min {s['min']}  max {s['max']}  "
+        f"all-4-static {s['all_static']}/{len(result['runs'])}  crashes {s['crashes']}  "
+        f"violations {s['violations']}"
+    )
+    return "\n".join(lines)
+
+
+def _fmt(v) -> str:
+    return "-" if v is None else f"{v:.1f}"
