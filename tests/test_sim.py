@@ -29,6 +29,7 @@ SETTLE_S = 1.0  # [s] physics after a hand-built scene before scoring
 PLACE_ATOL = 0.003  # [m] placed block centre vs target (the issue's 3 mm)
 SLIP_ATOL = 0.001  # [m] held block movement in the gripper frame while carried
 CHARGE_SLEEP_S = 0.1  # [s] controller "compute" between two backend calls
+FINGERTIP_ATOL = 0.0015  # [m] lowest finger vertex vs motion.panda's fingertip allowance
 
 
 def _settings(seed: int = 0, **sim) -> Settings:
@@ -185,10 +186,14 @@ def test_twelve_block_tower_stands_sixty_seconds(world):
 @pytest.mark.slow
 @pytest.mark.timeout(120)
 def test_monitor_counts_arm_contact_and_refuses_limits(world):
-    """An obstacle against the forearm counts a contact; a trajectory past a limit is refused."""
+    """Fingertips sit where FK says; a forearm contact counts; a trajectory past a limit fails."""
     from app.sim import SimRobot
 
     robot = SimRobot(world)
+    T_tcp = kinematics.forward(robot.joint_state().q)
+    tip_z = T_tcp[2, 3] + T_tcp[2, 2] * panda.FINGERTIP_HALF_LENGTH
+    for finger in (9, 10):
+        assert abs(robot.monitor.lowest_point(finger) - tip_z) < FINGERTIP_ATOL, finger
     T_link = np.eye(4)
     T_link[:3, 3] = world.p.getLinkState(robot.body, 4)[4]  # panda_link5 at neutral
     world.place_block("cube15_dynamic", T_link)

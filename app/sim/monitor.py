@@ -11,8 +11,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import pybullet as pb
 
-from app.sim.world import FINGER_JOINTS, SimWorld
+from app.sim.world import FINGER_JOINTS, SimWorld, pose_matrix
 from motion import panda
 
 FLOOR_LINKS = (3, 4, 5, 6, 8, 9, 10)  # PyBullet links: panda_link4-7, hand, fingers
@@ -40,6 +41,7 @@ class SafetyMonitor:
         self.events: list[Breach] = []
         self._active: set[tuple] = set()
         self._block_bodies = {b.body for b in world.blocks.values()}
+        self._points = {link: _collision_points(world, self.body, link) for link in FLOOR_LINKS}
 
     def _breach(self, t: float, kind: str, detail: str) -> None:
         self.counts[kind] += 1
@@ -89,12 +91,20 @@ class SafetyMonitor:
             out.append((link, other))
         return sorted(set(out))
 
+    def lowest_point(self, link: int) -> float:
+        """[m] world z of the link's lowest collision-mesh vertex."""
+        com = self.world.p.getLinkState(self.body, link, computeForwardKinematics=True)
+        T = pose_matrix(com[0], com[1])
+        return float((self._points[link] @ T[2, :3]).min() + T[2, 3])
+
     def check_state(self, t: float) -> list[tuple[int, int]]:
         """Check floor and contacts now; returns the unexpected contact pairs."""
         p = self.world.p
         active = set()
         for link in FLOOR_LINKS:
-            z = p.getAABB(self.body, link)[0][2]
+            z = p.getAABB(self.body, link)[0][2]  # cheap, but padded by the collision margin
+            if z < self.floor_z:
+                z = self.lowest_point(link)
             if z < self.floor_z:
                 key = ("floor", link)
                 active.add(key)
@@ -118,3 +128,17 @@ class SafetyMonitor:
             "events": [{"t": round(e.t, 3), "kind": e.kind, "detail": e.detail}
                        for e in self.events],
         }
+
+
+def _collision_points(world: SimWorld, body: int, link: int) -> np.ndarray:
+    """(N, 3) collision-mesh vertices of a link in its centre-of-mass frame."""
+    out = []
+    for shape in world.p.getCollisionShapeData(body, link):
+        if shape[2] != pb.GEOM_MESH:
+            raise ValueError(f"link {link}: expected a mesh collision shape, got type {shape[2]}")
+        with open(shape[4].decode(), encoding="utf-8") as f:
+            v = np.array([[float(x) for x in line.split()[1:4]] for line in f
+                          if line.startswith("v ")])
+        T = pose_matrix(shape[5], shape[6])
+        out.append(v * np.asarray(shape[3]) @ T[:3, :3].T + T[:3, 3])
+    return np.concatenate(out)
