@@ -11,7 +11,9 @@ A trigger is the outcome of a state's action (see `states.controller`):
   skip    the block cannot be reached (IK)     lost     the block is gone from the detections
   cleared no static block left: go dynamic     stuck    the fingers did not release
   fail    an error or a deadline: Recover      timeup   the match is over, nothing held
-  stop    the strategy or Recover ends it      rescan / wait / place: Recover's decisions
+  stop    the strategy or Recover ends it
+  rescan, wait, placestatic, placedynamic      Recover's decisions: back to Static (re-scan),
+          to Dynamic (wait again), or place the block still held
 """
 
 from __future__ import annotations
@@ -73,8 +75,8 @@ TRANSITIONS: list[tuple[str, str, str]] = [
     *_cycle("Dynamic"),
     ("rescan",  "Recover",             "Static"),
     ("wait",    "Recover",             "Dynamic"),
-    ("place",   "Recover",             "Static_Place"),
-    ("place",   "Recover",             "Dynamic_Place"),
+    ("placestatic",  "Recover",        "Static_Place"),
+    ("placedynamic", "Recover",        "Dynamic_Place"),
     ("stop",    "Recover",             "Done"),
     ("fail",    "Recover",             "Done"),
 ]  # fmt: skip

@@ -1,0 +1,167 @@
+"""The tick loop of a match: in backend time, no threads, no transitions Timeout.
+
+One tick fires one trigger. The transition's `after_state_change` hooks log it (a record
+{t, source, dest, trigger}) and run the entered state's action (`states.actions`), which
+returns the outcome that the next tick fires. An exception in an action goes through
+`on_exception` to Recover. Before each tick the loop applies the match clock: once the match is
+over, a state that holds nothing ends the match (`timeup`), a held block is still placed
+(within the strategy's overtime) or else set down by Recover.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from transitions.core import MachineError
+
+from settings.model import Settings
+from states import machine
+from states.actions import ACTIONS, Cycle
+from states.blackboard import Blackboard
+from states.skills import PerceptionLike, Skills
+from states.strategy import Strategy
+
+MAX_TICKS = 2000  # [1] a match never needs this many transitions; beyond it something loops
+FINISHING = ("Grasp_Verify", "Place_Retreat")  # states that still run after the match end
+
+
+@dataclass
+class MatchResult:
+    """What a match did, for the run report."""
+
+    transitions: list[dict]  # {t, source, dest, trigger}, backend time [s]
+    failures: list[dict]  # {t, state, reason}
+    stacked: dict[str, int]  # {"static": n, "dynamic": m} as measured on the tower
+    final_state: str
+    elapsed_s: float  # [s] backend time from start to Done
+    blackboard: Blackboard = field(repr=False)
+
+    def beliefs(self) -> dict[str, Any]:
+        return self.blackboard.beliefs()
+
+
+class Controller:
+    """Runs one match: the machine, the blackboard and the actions over the skills."""
+
+    def __init__(self, skills: Skills, strategy: Strategy, settings: Settings, clock_deadline: float):
+        self.skills = skills
+        self.strategy = strategy
+        self.settings = settings
+        self.bb = Blackboard(team=settings.team, match_end=float(clock_deadline))
+        self.records: list[dict] = []
+        self.cycle: Cycle | None = None  # the current pick-and-place cycle's plans
+        self.phase = "Static"  # the last phase entered (Recover returns to it)
+        self.deadline = 0.0  # [s] backend time the current state must be done by
+        self.model = machine.Model()
+        self.machine = machine.build(
+            self.model,
+            prepare=[self._remember_source],
+            after_state_change=[self._log, self._act],
+            on_exception=[self._on_exception],
+        )
+        self.placed: tuple[str, str] | None = None  # (name, kind) of the block just released
+        self.held_recoveries = 0  # [1] Recover entries with a block held since the last place
+        self._source = self.model.state
+        self._pending: str | None = None
+
+    # -- the machine's hooks --------------------------------------------------------------
+    def _remember_source(self, event) -> None:
+        self._source = self.model.state
+
+    def _log(self, event) -> None:
+        now = self.skills.time()
+        self.bb.now = now
+        state = self.model.state
+        self.records.append(
+            {"t": round(now, 3), "source": self._source, "dest": state, "trigger": event.event.name}
+        )
+        phase = machine.phase_of(state)
+        if phase is not None:
+            self.phase = phase
+        budget = self.strategy.budget(machine.local_name(state))
+        end = self.bb.match_end
+        if self.bb.holding is not None or state == "Recover" or machine.local_name(state) in FINISHING:
+            end += self.strategy.overtime_s
+        self.deadline = min(now + budget, end)
+
+    def _act(self, event) -> None:
+        self._pending = self._clock()
+        if self._pending is None:
+            action = ACTIONS.get(machine.local_name(self.model.state))
+            self._pending = action(self) if action is not None else None
+
+    def _clock(self) -> str | None:
+        """The match clock's verdict before a state acts: None to let it act, else a trigger.
+
+        Once the match is over, a state that holds nothing ends the match (Verify still reads
+        the fingers, Retreat still backs off and measures the tower; Recover decides itself); a held block is still placed until
+        the strategy's overtime passes, then Recover sets it down.
+        """
+        now = self.skills.time()
+        self.bb.now = now
+        state = self.model.state
+        local = machine.local_name(state)
+        if machine.phase_of(state) is None or now < self.bb.match_end or local in FINISHING:
+            return None
+        if self.bb.holding is None:
+            self.bb.stop_reason = self.bb.stop_reason or "match time is up"
+            return "timeup"
+        if now >= self.bb.match_end + self.strategy.overtime_s:
+            self.bb.fail(state, "overtime passed with a block held")
+            return "fail"
+        return None
+
+    def _on_exception(self, event) -> None:
+        err = event.error
+        self.bb.now = self.skills.time()
+        self.bb.fail(self.model.state, f"{type(err).__name__}: {err}")
+        self._pending = "fail"
+
+    # -- the loop -------------------------------------------------------------------------
+    def _fire(self, trigger: str) -> None:
+        try:
+            self.model.trigger(trigger)
+        except MachineError as err:  # an action returned an outcome the table lacks: a bug
+            self.bb.fail(self.model.state, f"no transition {trigger!r}: {err}")
+            self._pending = "fail" if trigger != "fail" else None
+            if self._pending is None:
+                raise
+
+    def run(self) -> MatchResult:
+        t0 = self.skills.time()
+        self.bb.now = t0
+        self._fire("start")
+        ticks = 0
+        while self.model.state != machine.FINAL:
+            ticks += 1
+            trigger = self._pending
+            if ticks > MAX_TICKS or trigger is None:
+                self.bb.fail(self.model.state, f"no way on after {ticks} ticks (outcome {trigger!r})")
+                trigger = "stop" if self.model.state == "Recover" else "fail"
+                if ticks > MAX_TICKS + 3:
+                    break
+            self._pending = None
+            self._fire(trigger)
+        return MatchResult(
+            transitions=self.records,
+            failures=[f.as_dict() for f in self.bb.failures],
+            stacked=dict(self.bb.stacked),
+            final_state=self.model.state,
+            elapsed_s=self.skills.time() - t0,
+            blackboard=self.bb,
+        )
+
+
+def run_match(
+    robot,
+    perception: PerceptionLike,
+    settings: Settings,
+    strategy: Strategy,
+    clock_deadline: float | None = None,
+) -> MatchResult:
+    """Play one match from the start signal until Done; `clock_deadline` [s] is the backend
+    time the match ends (default: settings.match.duration_s)."""
+    skills = Skills(robot, perception, settings.robot, settings.safety, settings.tolerances)
+    end = settings.match.duration_s if clock_deadline is None else clock_deadline
+    return Controller(skills, strategy, settings, end).run()

@@ -1,0 +1,158 @@
+"""The concrete actions of a match over the Robot protocol, motion planning and perception.
+
+Every motion is planned from the measured configuration (`plan_joint` or `plan_line`), checked
+(`validate`: limits and the safety floor) and then executed with a deadline in backend time.
+A motion that stops early (deadline, contact) raises SkillError; planning failures raise the
+motion package's IKError / TrajectoryError, which the controller maps to outcomes.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+
+from app.robot import CameraFrame, ExecResult, GripperState, Robot
+from motion import kinematics, panda
+from motion import trajectory as traj
+from settings.model import RobotSettings, SafetySettings, ToleranceSettings
+from states.blackboard import Detection
+
+NOOP_JOINT_TOL = 1e-4  # [rad] a joint goal this close to the measured q needs no motion
+NOOP_LINE_TOL = 1e-4  # [m] a line goal this close to the measured TCP needs no motion
+NOOP_ROT_TOL = 1e-3  # [rad] and this close in orientation
+OPEN_WIDTH = panda.GRIPPER_MAX_WIDTH  # [m] fully open
+CLOSE_WIDTH = 0.0  # [m] commanded when grasping (the fingers stop at the block)
+RELEASED_WIDTH = 0.07  # [m] fingers at least this open after a release
+GRIPPER_SETTLE_S = 0.3  # [s] allowance for the fingers to settle, beyond width / speed
+
+
+class SkillError(RuntimeError):
+    """An action could not be carried out on the robot (the message says why)."""
+
+
+class PerceptionLike(Protocol):
+    """What the skills need from app.perception.Perception."""
+
+    def update(self, frame: CameraFrame) -> list[Detection]: ...
+
+    def blocks(self, now: float | None = None) -> dict[str, Detection]: ...
+
+
+class Skills:
+    """Actions over one robot and one perception, with the match's settings groups."""
+
+    def __init__(
+        self,
+        robot: Robot,
+        perception: PerceptionLike,
+        robot_settings: RobotSettings,
+        safety: SafetySettings,
+        tolerances: ToleranceSettings,
+    ):
+        self.robot = robot
+        self.perception = perception
+        self.rs = robot_settings
+        self.safety = safety
+        self.tol = tolerances
+        self.limits = traj.Limits.scaled(
+            robot_settings.velocity_scale, robot_settings.acceleration_scale, robot_settings.jerk_scale
+        )
+        self.dt = 1.0 / robot_settings.control_hz  # [s]
+
+    # -- reading --------------------------------------------------------------------------
+    def time(self) -> float:
+        """[s] backend time."""
+        return self.robot.time()
+
+    def q(self) -> np.ndarray:
+        """(7,) [rad] measured joint positions."""
+        return np.asarray(self.robot.joint_state().q, dtype=float)
+
+    def holding(self, state: GripperState | None = None) -> bool:
+        """True when the finger opening says a block is between them."""
+        w = (state or self.robot.gripper_state()).width
+        return self.tol.grasp_width_min <= w <= self.tol.grasp_width_max
+
+    # -- planning (pure, no motion) -------------------------------------------------------
+    def ik(self, T_base_tcp: np.ndarray, seed) -> np.ndarray:
+        """(7,) [rad] joints reaching a TCP pose, within the limits less the safety margin."""
+        return kinematics.inverse(
+            T_base_tcp, seed, margin=self.safety.joint_margin,
+            pos_tol=self.tol.ik_position, rot_tol=self.tol.ik_rotation,
+        )  # fmt: skip
+
+    def joint_duration(self, q0, q1) -> float:
+        """[s] duration of the joint move q0 -> q1 at the match's limits."""
+        return traj.plan_joint(q0, q1, self.limits, self.dt).duration
+
+    def gripper_duration(self) -> float:
+        """[s] a full open or close of the fingers, settling included."""
+        return OPEN_WIDTH / self.rs.gripper_speed + GRIPPER_SETTLE_S
+
+    # -- motion ---------------------------------------------------------------------------
+    def _run(self, trajectory: traj.Trajectory, deadline: float, what: str) -> ExecResult:
+        traj.validate(trajectory, self.limits, self.safety.floor_z, self.safety.joint_margin)
+        result = self.robot.execute(trajectory, deadline=deadline)
+        if not result.ok:
+            raise SkillError(f"{what} stopped: {result.reason} at t={result.t:.2f} s")
+        return result
+
+    def move_joints(self, q_goal, deadline: float, what: str = "joint move") -> float:
+        """Joint-space move from the measured q to q_goal; returns its planned duration [s]."""
+        q0, q1 = self.q(), np.asarray(q_goal, dtype=float)
+        if np.max(np.abs(q1 - q0)) < NOOP_JOINT_TOL:
+            return 0.0
+        trajectory = traj.plan_joint(q0, q1, self.limits, self.dt)
+        self._run(trajectory, deadline, what)
+        return trajectory.duration
+
+    def move_line(self, T_goal: np.ndarray, deadline: float, what: str = "line") -> float:
+        """Straight TCP line from the measured pose to T_goal; returns its duration [s]."""
+        q0 = self.q()
+        dp, dr = kinematics.pose_error(kinematics.forward(q0), T_goal)
+        if dp < NOOP_LINE_TOL and dr < NOOP_ROT_TOL:
+            return 0.0
+        trajectory = traj.plan_line(
+            q0, T_goal, self.limits, self.dt, self.tol.line_deviation, margin=self.safety.joint_margin
+        )
+        self._run(trajectory, deadline, what)
+        return trajectory.duration
+
+    def lift(self, dz: float, deadline: float) -> float:
+        """Straight up by dz [m] from the measured TCP pose."""
+        T = kinematics.forward(self.q())
+        T[2, 3] += dz
+        return self.move_line(T, deadline, "lift")
+
+    # -- gripper --------------------------------------------------------------------------
+    def open(self, deadline: float) -> GripperState:
+        return self.robot.gripper(OPEN_WIDTH, self.rs.gripper_force, deadline)
+
+    def close(self, deadline: float) -> GripperState:
+        return self.robot.gripper(CLOSE_WIDTH, self.rs.gripper_force, deadline)
+
+    def released(self, state: GripperState) -> bool:
+        """True when the fingers opened enough to have let go."""
+        return state.width >= RELEASED_WIDTH
+
+    # -- seeing and waiting ---------------------------------------------------------------
+    def look(self) -> list[Detection]:
+        """One camera frame into perception; this frame's detections."""
+        return self.perception.update(self.robot.camera())
+
+    def scan(self, poses, frames: int, deadline: float) -> dict[str, Detection]:
+        """Camera frames from each scan pose into perception; its confirmed blocks afterwards."""
+        for q in poses:
+            self.move_joints(q, deadline, "scan move")
+            for _ in range(frames):
+                if self.time() >= deadline:
+                    raise SkillError(f"scan passed its deadline t={deadline:.2f} s")
+                self.look()
+        return self.perception.blocks(self.time())
+
+    def wait(self, seconds: float, deadline: float) -> None:
+        """Hold still for `seconds` [s], but not past the deadline."""
+        seconds = min(seconds, deadline - self.time())
+        if seconds > 0:
+            self.robot.wait(seconds)

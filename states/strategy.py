@@ -1,0 +1,167 @@
+"""The strategy interface: the choices of a match, apart from the machine that carries them out.
+
+A strategy decides which block next, which grasp, where to place, where and how to wait for
+dynamic blocks, how long each state may take and when to stop. The machine and the controller
+never change for a new strategy; register it in `states.strategies` and pick it by name.
+Poses are TCP poses in the robot base frame, (4, 4); joint configurations are (7,) [rad].
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numpy as np
+
+from settings.model import Settings
+from states.blackboard import Blackboard, Detection
+
+
+@dataclass(frozen=True)
+class GraspPlan:
+    """How to take one block: above it, down to it, up with it."""
+
+    name: str  # block name ("cube2_static"; dynamic blocks get a running name)
+    kind: str  # "static" or "dynamic"
+    T_pregrasp: np.ndarray  # (4, 4) TCP before descending
+    T_grasp: np.ndarray  # (4, 4) TCP when closing
+    T_lift: np.ndarray  # (4, 4) TCP after the straight retract
+    q_seed: np.ndarray  # (7,) [rad] IK seed for the pre-grasp
+
+
+@dataclass(frozen=True)
+class PlacePlan:
+    """How to put the held block on the tower."""
+
+    tower_xy: tuple[float, float]  # [m] tower centre, base frame (where to look for it)
+    T_preplace: np.ndarray  # (4, 4) TCP above the place pose
+    T_place: np.ndarray  # (4, 4) TCP when opening
+    T_retreat: np.ndarray  # (4, 4) TCP after backing off (the tower is looked at from here)
+    q_seed: np.ndarray  # (7,) [rad] IK seed for the pre-place
+
+
+@dataclass(frozen=True)
+class DynamicPlan:
+    """Where and how to wait for a block on the turntable, and the grasp that follows."""
+
+    T_hover: np.ndarray  # (4, 4) TCP above the turntable (IK seed and reset pose)
+    q_seed: np.ndarray  # (7,) [rad] IK seed for the hover pose
+    wait_s: float  # [s] wait with open fingers before closing
+    attempts: int  # [1] closes before resetting to the hover pose
+    grasp: GraspPlan  # the grasp at the waiting pose
+
+
+# [s] default time each state may take (from entering it) before it is abandoned to Recover.
+DEFAULT_BUDGET_S = {
+    "Scan": 25.0,
+    "Grasp_Approach": 10.0,
+    "Grasp_Descend": 6.0,
+    "Grasp_Close": 4.0,
+    "Grasp_Verify": 6.0,
+    "Retract": 6.0,
+    "Place_Transit": 10.0,
+    "Place_Lower": 6.0,
+    "Place_Release": 4.0,
+    "Place_Retreat": 10.0,
+    "DynamicWait": 30.0,
+    "Recover": 20.0,
+}
+
+
+class UnknownStrategyError(KeyError):
+    """A strategy name that is not registered."""
+
+    def __init__(self, name: str, known):
+        super().__init__(f"unknown strategy {name!r}; known strategies: {', '.join(sorted(known))}")
+
+
+class Strategy(ABC):
+    """The choices of a match. Subclasses implement the abstract methods; the rest has defaults.
+
+    Constructed from the match's Settings; reads only those (and the blackboard it is given).
+    """
+
+    name: ClassVar[str] = "abstract"
+    max_recoveries: int = 6  # [1] Recover entries before the match is given up
+    overtime_s: float = 20.0  # [s] after the match end, to finish placing a held block
+    cycle_margin: float = 1.25  # [1] factor on a cycle's planned duration before starting it
+    cycle_margin_s: float = 3.0  # [s] added to that (gripper settling, camera, planning)
+    scan_frames: int = 2  # [frames] per scan pose (perception confirms a block over 2 frames)
+    tower_frames: int = 1  # [frames] looking at the tower after a place
+
+    def __init__(self, settings: Settings):
+        self.settings = settings
+        self.team = settings.team
+        self.mirror = settings.arena.mirror_y(settings.team)  # +1 blue, -1 red
+        self.budget_s = dict(DEFAULT_BUDGET_S)
+
+    # -- where to look, where to be safe ---------------------------------------------------
+    @abstractmethod
+    def scan_poses(self) -> list[np.ndarray]:
+        """Joint configurations to take camera frames from when scanning the static blocks."""
+
+    @abstractmethod
+    def safe_pose(self) -> np.ndarray:
+        """A joint configuration clear of everything (Recover goes there)."""
+
+    # -- which block, which grasp, where to place ------------------------------------------
+    @abstractmethod
+    def choose_target(self, bb: Blackboard) -> str | None:
+        """The static block to take next (a key of bb.detections), or None when none is left."""
+
+    @abstractmethod
+    def grasp(self, bb: Blackboard, detection: Detection) -> GraspPlan:
+        """The grasp for a detected block."""
+
+    @abstractmethod
+    def place(self, bb: Blackboard, kind: str) -> PlacePlan:
+        """Where the held block of `kind` goes, from the measured tower height."""
+
+    # -- dynamic blocks --------------------------------------------------------------------
+    @abstractmethod
+    def dynamic(self, bb: Blackboard) -> DynamicPlan | None:
+        """Where and how to wait for the next dynamic block, or None to stop."""
+
+    def go_dynamic(self, bb: Blackboard) -> bool:
+        """Whether to turn to the turntable once no static block is left."""
+        s = self.settings
+        return not s.strategy.static_only and s.arena.dynamic_count > 0
+
+    # -- time and stopping -----------------------------------------------------------------
+    def budget(self, state: str) -> float:
+        """[s] the deadline of a state (its name inside its phase), from entering it."""
+        return self.budget_s.get(state, 10.0)
+
+    def should_stop(self, bb: Blackboard) -> str:
+        """A reason to end the match now, or "" to go on."""
+        return ""
+
+    # -- helpers for subclasses ------------------------------------------------------------
+    def seed_for(self, T_base_tcp: np.ndarray) -> np.ndarray:
+        """An IK seed for a TCP pose: the safe pose turned to face it (q1) with the hand turned
+        to its yaw (q7), so the solver starts on the natural elbow-up branch."""
+        q = np.array(self.safe_pose(), dtype=float)
+        x, y = T_base_tcp[0, 3], T_base_tcp[1, 3]
+        q1 = math.atan2(y, x)
+        yaw = math.atan2(T_base_tcp[1, 0], T_base_tcp[0, 0])
+        q[0] = min(max(q1, -2.8), 2.8)
+        q7 = q[6] + q1 - yaw
+        q7 = (q7 + math.pi) % (2 * math.pi) - math.pi
+        q[6] = min(max(q7, -2.8), 2.8)
+        return q
+
+    def top_down(self, xyz, yaw: float = 0.0, roll: float = 0.0) -> np.ndarray:
+        """TCP pose at xyz with the fingers' approach along world -z, turned by yaw about z and
+        tilted by roll about its x axis (positive roll leans the approach away from the base
+        along -mirror y, toward this team's turntable side)."""
+        c, s = math.cos(yaw), math.sin(yaw)
+        Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        cr, sr = math.cos(roll), -math.sin(roll) * self.mirror
+        R_down = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])
+        Rx = np.array([[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]])
+        T = np.eye(4)
+        T[:3, :3] = Rz @ Rx @ R_down
+        T[:3, 3] = xyz
+        return T

@@ -1,0 +1,266 @@
+"""Skills over a scripted FakeRobot and FakePerception (test doubles, no simulator).
+
+The fakes share a FakeWorld: blocks as poses, one held block that follows the TCP, a released
+block dropped onto whatever is under it. FakeRobot.execute jumps to the trajectory's end and
+advances its clock by the trajectory's duration (times `slowdown`); FakeRobot.camera returns a
+blank frame; FakePerception reports the world's free blocks. test_machine.py imports them.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from app.robot import BackendError, CameraFrame, ExecResult, GripperState, JointState, Robot
+from motion import kinematics, panda
+from motion.trajectory import TrajectoryError
+from settings.model import Settings
+from states.blackboard import Detection
+from states.skills import SkillError, Skills
+from states.strategies.seed import SAFE
+
+BLOCK = 0.05  # [m] cube side
+CATCH_TOL = 0.01  # [m] the TCP must be this close to a block centre for the fingers to catch it
+GRIPPER_S = 0.1  # [s] fixed part of a gripper command in the fake
+POS_TOL = 1e-3  # [m] pose agreement in assertions
+TIME_TOL = 1e-9  # [s] clock agreement
+
+
+def rot_z(yaw: float) -> np.ndarray:
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def block_pose(x: float, y: float, z: float = 0.225, yaw: float = 0.0) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = rot_z(yaw)
+    T[:3, 3] = (x, y, z)
+    return T
+
+
+class FakeWorld:
+    """Blocks as (4, 4) poses in the base frame; surfaces at z = 0.2 (platforms, turntable)."""
+
+    def __init__(self, blocks: dict[str, np.ndarray]):
+        self.blocks = {n: T.copy() for n, T in blocks.items()}
+        self.held: str | None = None
+        self.T_tcp_block = np.eye(4)
+
+    def kind(self, name: str) -> str:
+        return "dynamic" if name.endswith("dynamic") else "static"
+
+    def catch(self, T_tcp: np.ndarray) -> str | None:
+        for name, T in self.blocks.items():
+            if np.linalg.norm(T[:3, 3] - T_tcp[:3, 3]) < CATCH_TOL:
+                self.held = name
+                self.T_tcp_block = np.linalg.inv(T_tcp) @ T
+                return name
+        return None
+
+    def follow(self, T_tcp: np.ndarray) -> None:
+        if self.held is not None:
+            self.blocks[self.held] = T_tcp @ self.T_tcp_block
+
+    def drop(self) -> None:
+        """The held block falls upright onto the highest block under it, else z = 0.2."""
+        if self.held is None:
+            return
+        T = self.blocks[self.held]
+        support = 0.2
+        for name, other in self.blocks.items():
+            if name != self.held and np.hypot(*(other[:2, 3] - T[:2, 3])) < BLOCK * 0.8:
+                support = max(support, other[2, 3] + BLOCK / 2)
+        yaw = math.atan2(T[1, 0], T[0, 0])
+        self.blocks[self.held] = block_pose(T[0, 3], T[1, 3], support + BLOCK / 2, yaw)
+        self.held = None
+
+
+class FakeRobot:
+    """A scripted Robot: instant, exact motion; fingers catch a block at the TCP.
+
+    `misses`: the indices of closes (0-based) that catch nothing whatever is there.
+    `raise_on_execute`: indices of execute calls that raise BackendError.
+    `slowdown`: executes take this many times their planned duration (after `slow_from`
+    closes); a move that would pass its deadline stops there with reason "deadline".
+    """
+
+    def __init__(self, world: FakeWorld, q0=SAFE, misses=(), raise_on_execute=(), slowdown=1.0,
+                 slow_from: int = 0, gripper_speed: float = 0.1):
+        self.world = world
+        self.q = np.array(q0, dtype=float)
+        self.t = 0.0
+        self.width = panda.GRIPPER_MAX_WIDTH
+        self.misses = set(misses)
+        self.raise_on_execute = set(raise_on_execute)
+        self.slowdown, self.slow_from = slowdown, slow_from
+        self.gripper_speed = gripper_speed
+        self.closes = 0
+        self.executes = 0
+        self.frames = 0
+
+    def time(self) -> float:
+        return self.t
+
+    def joint_state(self) -> JointState:
+        return JointState(self.q.copy(), np.zeros(7), self.t)
+
+    def execute(self, trajectory, deadline=None, stop_on_contact=False) -> ExecResult:
+        i = self.executes
+        self.executes += 1
+        if i in self.raise_on_execute:
+            raise BackendError(f"scripted backend failure on execute #{i}")
+        k = self.slowdown if self.closes >= self.slow_from else 1.0
+        duration = trajectory.duration * k
+        if deadline is not None and self.t + duration > deadline:
+            tau = max(deadline - self.t, 0.0) / k
+            self.q = trajectory.at(tau)[0]
+            self.t = max(self.t, deadline)
+            self.world.follow(kinematics.forward(self.q))
+            return ExecResult(False, "deadline", self.t, self.q.copy())
+        self.t += duration
+        self.q = trajectory.end.copy()
+        self.world.follow(kinematics.forward(self.q))
+        return ExecResult(True, "", self.t, self.q.copy())
+
+    def gripper(self, width: float, force: float, deadline: float) -> GripperState:
+        target = float(np.clip(width, 0.0, panda.GRIPPER_MAX_WIDTH))
+        if target > self.width:  # opening
+            self.world.drop()
+            self.width = target
+        else:  # closing: stop at a block if one is caught
+            caught = None
+            if self.closes not in self.misses:
+                caught = self.world.catch(kinematics.forward(self.q))
+            self.closes += 1
+            self.width = BLOCK if caught else target
+        self.t = min(self.t + GRIPPER_S + panda.GRIPPER_MAX_WIDTH / self.gripper_speed, max(deadline, self.t))
+        return self.gripper_state()
+
+    def gripper_state(self) -> GripperState:
+        return GripperState((self.width / 2, self.width / 2), (0.0, 0.0), self.t)
+
+    def camera(self) -> CameraFrame:
+        self.frames += 1
+        K = np.array([[494.0, 0, 400.0], [0, 494.0, 223.0], [0, 0, 1.0]])
+        T = kinematics.forward(self.q) @ panda.T_EE_CAMERA
+        return CameraFrame(np.zeros((448, 800, 3), np.uint8), K, T, self.t)
+
+    def wait(self, seconds: float) -> None:
+        self.t += max(0.0, seconds)
+
+
+class FakePerception:
+    """Reports the world's free blocks at their true poses; `hidden` blocks are never seen and
+    `poses` overrides what is believed about a block (a wrong or unreachable estimate)."""
+
+    def __init__(self, world: FakeWorld, hidden=(), poses=None):
+        self.world = world
+        self.hidden = set(hidden)
+        self.poses = dict(poses or {})
+        self.known: dict[str, Detection] = {}
+        self.updates = 0
+
+    def update(self, frame: CameraFrame) -> list[Detection]:
+        self.updates += 1
+        out = []
+        for name, T in self.world.blocks.items():
+            if name in self.hidden or name == self.world.held:
+                continue
+            T = self.poses.get(name, T)
+            block = int(name[4:].split("_")[0])
+            d = Detection(name, block, self.world.kind(name), T.copy(), frame.t, 1, 1, 1.0)
+            self.known[name] = d
+            out.append(d)
+        return out
+
+    def blocks(self, now: float | None = None) -> dict[str, Detection]:
+        return dict(self.known)
+
+    def forget(self, name: str) -> None:
+        self.known.pop(name, None)
+
+
+def make_skills(world: FakeWorld, **robot_kw) -> tuple[Skills, FakeRobot, FakePerception]:
+    s = Settings()
+    robot = FakeRobot(world, **robot_kw)
+    perception = FakePerception(world)
+    return Skills(robot, perception, s.robot, s.safety, s.tolerances), robot, perception
+
+
+def test_fake_robot_is_a_robot():
+    """The FakeRobot satisfies the Robot protocol the skills are written against."""
+    assert isinstance(FakeRobot(FakeWorld({})), Robot)
+
+
+def test_move_joints_reaches_goal_and_advances_clock():
+    """A joint move ends at its goal and the backend clock advances by its planned duration."""
+    skills, robot, _ = make_skills(FakeWorld({}))
+    goal = SAFE + np.array([0.3, -0.2, 0.1, 0.2, 0.0, 0.1, -0.3])
+    duration = skills.move_joints(goal, deadline=100.0)
+    np.testing.assert_allclose(robot.q, goal, atol=1e-9, err_msg="joint move end")
+    assert duration > 0
+    assert abs(robot.t - duration) < TIME_TOL
+
+
+def test_move_joints_past_deadline_raises():
+    """A move that cannot finish before its deadline stops there and raises SkillError."""
+    skills, robot, _ = make_skills(FakeWorld({}))
+    with pytest.raises(SkillError, match="deadline"):
+        skills.move_joints(SAFE + 1.0 * np.sign(panda.Q_MAX - SAFE) * 0.5, deadline=0.05)
+    assert robot.t == pytest.approx(0.05, abs=TIME_TOL)
+
+
+def test_move_line_goes_straight_down():
+    """A Cartesian descend ends at the goal pose with the orientation kept."""
+    skills, robot, _ = make_skills(FakeWorld({}))
+    T0 = kinematics.forward(robot.q)
+    T1 = T0.copy()
+    T1[2, 3] -= 0.08
+    skills.move_line(T1, deadline=100.0)
+    T = kinematics.forward(robot.q)
+    np.testing.assert_allclose(T[:3, 3], T1[:3, 3], atol=POS_TOL, err_msg="line end position")
+    np.testing.assert_allclose(T[:3, :3], T0[:3, :3], atol=1e-3, err_msg="line orientation")
+
+
+def test_move_line_below_floor_is_refused():
+    """A line whose end is below the safety floor is refused before anything moves."""
+    skills, robot, _ = make_skills(FakeWorld({}))
+    T = kinematics.forward(robot.q)
+    T[2, 3] = 0.15  # [m] below floor_z = 0.195
+    with pytest.raises(TrajectoryError):
+        skills.move_line(T, deadline=100.0)
+    assert robot.executes == 0
+
+
+def test_grasp_judged_from_finger_width():
+    """holding() is true for a block-wide opening and false for closed or open fingers."""
+    T_block = block_pose(0.5, 0.0, 0.3)
+    skills, robot, _ = make_skills(FakeWorld({"cube0_static": T_block}))
+    T = kinematics.forward(robot.q)
+    T[:3, 3] = T_block[:3, 3]
+    skills.move_line(T, 100.0)
+    assert skills.holding(skills.close(100.0)), "caught block should read as held"
+    assert not skills.holding(skills.open(100.0)), "open fingers should not read as held"
+    skills.move_line(kinematics.forward(SAFE), 100.0)
+    assert not skills.holding(skills.close(100.0)), "closed on nothing should not read as held"
+
+
+def test_scan_feeds_perception_and_returns_blocks():
+    """A scan moves to each pose, takes the asked frames and returns what perception confirmed."""
+    world = FakeWorld({"cube0_static": block_pose(0.55, 0.17)})
+    skills, robot, perception = make_skills(world, q0=panda.Q_NEUTRAL)
+    seen = skills.scan([SAFE], frames=2, deadline=100.0)
+    assert set(seen) == {"cube0_static"}
+    assert robot.frames == 2 and perception.updates == 2
+    np.testing.assert_allclose(robot.q, SAFE, atol=1e-9, err_msg="scan pose")
+
+
+def test_wait_never_passes_deadline():
+    """wait() holds for the asked time but stops at the deadline."""
+    skills, robot, _ = make_skills(FakeWorld({}))
+    skills.wait(5.0, deadline=2.0)
+    assert robot.t == pytest.approx(2.0, abs=TIME_TOL)
+    skills.wait(1.0, deadline=10.0)
+    assert robot.t == pytest.approx(3.0, abs=TIME_TOL)
