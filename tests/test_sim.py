@@ -193,7 +193,8 @@ def test_monitor_counts_arm_contact_and_refuses_limits(world):
     T_tcp = kinematics.forward(robot.joint_state().q)
     fingers = robot.gripper_state().positions
     for link, side, opening in zip((9, 10), (1.0, -1.0), fingers):  # along the TCP's +y, -y
-        tip_z = T_tcp[2, 3] + T_tcp[2, 2] * panda.FINGERTIP_HALF_LENGTH + T_tcp[2, 1] * side * opening
+        tip = T_tcp[:3, 3] + T_tcp[:3, :3] @ (0.0, side * opening, panda.FINGERTIP_HALF_LENGTH)
+        tip_z = tip[2]
         assert abs(robot.monitor.lowest_point(link) - tip_z) < FINGERTIP_ATOL, link
     T_link = np.eye(4)
     T_link[:3, 3] = world.p.getLinkState(robot.body, 4)[4]  # panda_link5 at neutral
