@@ -412,7 +412,12 @@ class _Spline:
 
 
 def _track(target: np.ndarray, q: np.ndarray, margin: float) -> np.ndarray | None:
-    """Damped least-squares steps from q to a nearby target, on q's IK branch; None if it fails."""
+    """Damped least-squares steps from q to a nearby target, on q's IK branch; None if it fails.
+
+    A joint whose step would cross its limit (shrunk by margin) is held where it is and the
+    others take up the motion (an active set), so the path slides along a limit without zigzag.
+    """
+    lo, hi = panda.Q_MIN + margin, panda.Q_MAX - margin
     for _ in range(TRACK_ITERATIONS + 1):
         F = kinematics.forward(q)
         dR = target[:3, :3] @ F[:3, :3].T
@@ -421,7 +426,16 @@ def _track(target: np.ndarray, q: np.ndarray, margin: float) -> np.ndarray | Non
         if np.linalg.norm(e[:3]) <= TRACK_POS_TOL and np.linalg.norm(w) <= TRACK_ROT_TOL:
             return q if kinematics.within_limits(q, margin) else None
         J = kinematics.jacobian(q)
-        q = q + J.T @ np.linalg.solve(J @ J.T + TRACK_DAMPING * np.eye(6), e)
+        free = np.ones(DOF, dtype=bool)
+        for _ in range(3):
+            Jf = J[:, free]
+            step = np.zeros(DOF)
+            step[free] = Jf.T @ np.linalg.solve(Jf @ Jf.T + TRACK_DAMPING * np.eye(6), e)
+            out = ((q + step < lo) | (q + step > hi)) & free
+            if not out.any():
+                break
+            free &= ~out
+        q = q + step
     return None
 
 
@@ -453,6 +467,18 @@ def _line_knots(q0, pose, ik, margin, n) -> tuple[np.ndarray, np.ndarray]:
         s_done.append(s)
         q_done.append(q)
     return np.array(s_done), np.array(q_done)
+
+
+def _joint_parameter(q: np.ndarray, limits: Limits) -> np.ndarray:
+    """Knot parameters 0..1 along the joint path, each step's length weighted by 1 / v.
+
+    The joint path then moves at nearly constant pace in its parameter, so one set of 1-D limits
+    fits all of it (a Cartesian parameter would be slowed down by its fastest stretch).
+    """
+    step = np.linalg.norm(np.diff(q, axis=0) / limits.v, axis=1)
+    step = np.maximum(step, 1e-6 * max(float(step.max(initial=0.0)), 1e-12))
+    s = np.concatenate([[0.0], np.cumsum(step)])
+    return s / s[-1]
 
 
 def _time_path(spline: _Spline, limits: Limits, dt: float) -> Trajectory:
@@ -504,10 +530,12 @@ def plan_line(
     """Straight TCP line, rest to rest, from forward(q0) to T_goal (linear position, slerp).
 
     IK along the line (seeded by the previous point, every LINE_POS_STEP [m] / LINE_ROT_STEP
-    [rad], bisected where a joint would move more than LINE_JOINT_STEP [rad]); a natural cubic
-    spline through those points; a time-optimal jerk-limited profile along it, slowed until
-    every joint respects `limits`. The TCP of every sample stays within max_deviation [m] of the
-    line, else TrajectoryError (also when a point is unreachable or the joint path jumps).
+    [rad], bisected where a joint would move more than LINE_JOINT_STEP [rad]; following the
+    current IK branch by damped least squares, the closed form only as a fallback); a natural
+    cubic spline through those points, parameterised by joint path length; a time-optimal
+    jerk-limited profile along it, slowed uniformly until every joint respects `limits`.
+    The TCP of every sample stays within max_deviation [m] of the line, else TrajectoryError
+    (also when a point is unreachable or the joint path jumps).
     `ik(target, seed, margin=)` defaults to motion.kinematics.inverse.
     """
     dt = _check_dt(dt)
@@ -529,8 +557,8 @@ def plan_line(
     n = max(math.ceil(length / LINE_POS_STEP), math.ceil(angle / LINE_ROT_STEP), 1)
     u = (p1 - p0) / length if length > 1e-12 else np.zeros(3)
     for _ in range(3):
-        s_knots, q_knots = _line_knots(q0, pose, ik, margin, n)
-        traj = _time_path(_Spline(s_knots, q_knots), limits, dt)
+        _, q_knots = _line_knots(q0, pose, ik, margin, n)
+        traj = _time_path(_Spline(_joint_parameter(q_knots, limits), q_knots), limits, dt)
         d = floor_points(traj.q)[:, 0] - p0
         along = np.clip(d @ u, 0.0, length)
         deviation = float(np.max(np.linalg.norm(d - along[:, None] * u, axis=1)))
