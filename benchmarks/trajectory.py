@@ -71,14 +71,13 @@ def bench_lines(rng, limits) -> list[float]:
     return out
 
 
-def pick_and_place(limits, level: int = 2) -> list[tuple[str, float, float]]:
-    """(name, planning [s], duration [s]) of the moves of one pick and place at stack `level`."""
+def pick_and_place(limits, level: int = 2) -> tuple[str, list[tuple[str, float, float]]]:
+    """The grasp family and (name, planning [s], duration [s]) of each move of a pick and place."""
     q_scan = kinematics.inverse(_down(*STATIC_XY, SCAN_Z), panda.Q_NEUTRAL)
     T_block = np.eye(4)
     T_block[:3, 3] = (STATIC_XY[0] + 0.03, STATIC_XY[1] - 0.02, 0.225)
     T_block[:3, :3] = _down(0, 0, 0, 0.4)[:3, :3] @ np.diag([1.0, -1.0, -1.0])
     pick, place = grasp.choose_pick_and_place(T_block, level, GOAL_XY, q_scan)
-    pick_and_place.family = pick.family
     steps = [
         ("scan -> pre-grasp (joint)", lambda: plan_joint(q_scan, pick.q_pre, limits, DT)),
         ("descend 5 cm (line)", lambda: plan_line(pick.q_pre, pick.T_grasp, limits, DT)),
@@ -93,7 +92,7 @@ def pick_and_place(limits, level: int = 2) -> list[tuple[str, float, float]]:
         t1 = time.perf_counter()
         validate(traj, limits)
         out.append((name, t1 - t0, traj.duration))
-    return out
+    return pick.family, out
 
 
 def main() -> None:
@@ -105,16 +104,14 @@ def main() -> None:
         print(f"joint move validation:               {_ms(check_t)}")
         print(f"Cartesian line planning ({LINES}, 5-10 cm): {_ms(bench_lines(rng, limits))}")
         total = 0.0
-        for name, plan_s, duration in pick_and_place(limits):
+        for name, plan_s, duration in pick_and_place(limits)[1]:
             total += duration
             print(f"  {name:28s} duration {duration:6.3f} s   planned in {1e3 * plan_s:6.2f} ms")
         print(f"  {'pick and place, moves only':28s} duration {total:6.3f} s")
         for level in TOWER_LEVELS:
-            moves = pick_and_place(limits, level)
+            family, moves = pick_and_place(limits, level)
             total = sum(d for _, _, d in moves)
-            print(
-                f"  level {level:2d} ({pick_and_place.family:6s}) moves only   duration {total:6.3f} s"
-            )
+            print(f"  level {level:2d} ({family:6s}) moves only   duration {total:6.3f} s")
 
 
 if __name__ == "__main__":
