@@ -42,6 +42,12 @@ def _state(c: Controller) -> str:
     return c.model.state
 
 
+def _fail(c: Controller, reason: str) -> None:
+    """Record a failure at the current backend time in the current state."""
+    c.bb.now = c.skills.time()
+    c.bb.fail(c.model.state, reason)
+
+
 def _forget(c: Controller, name: str) -> None:
     forget = getattr(c.skills.perception, "forget", None)
     if forget is not None:
@@ -52,7 +58,15 @@ def _estimate(c: Controller, path: list[np.ndarray], grippers: int, extra_s: flo
     """[s] a cycle's duration: joint moves along `path`, gripper actions, extra, with margins."""
     sk, st = c.skills, c.strategy
     moves = sum(sk.joint_duration(a, b) for a, b in zip(path[:-1], path[1:]))
-    return st.cycle_margin * (moves + grippers * sk.gripper_duration() + extra_s) + st.cycle_margin_s
+    planned = moves + grippers * sk.gripper_duration() + extra_s
+    return st.cycle_margin * planned + st.cycle_margin_s
+
+
+def _held_kind(c: Controller) -> str:
+    """The kind of the block in hand: the cycle's, else the phase's."""
+    if c.cycle is not None:
+        return c.cycle.grasp.kind
+    return "dynamic" if c.phase == "Dynamic" else "static"
 
 
 def _place_path(c: Controller, kind: str, q_from: np.ndarray) -> list[np.ndarray]:
@@ -76,7 +90,7 @@ def _best_effort(c: Controller, what: str, act: Callable[[], object]) -> bool:
         act()
         return True
     except Exception as err:  # noqa: BLE001 - recorded and carried on: Recover's last resort
-        c.bb.fail(_state(c), f"{what} failed: {type(err).__name__}: {err}")
+        _fail(c, f"{what} failed: {type(err).__name__}: {err}")
         return False
 
 
@@ -93,7 +107,7 @@ def scan(c: Controller) -> str:
         bb.now = sk.time()
         bb.rescan = False
         for name in sorted(known - set(bb.detections) - set(bb.tower_blocks) - bb.skipped):
-            bb.fail(_state(c), f"{name} went missing")
+            _fail(c, f"{name} went missing")
     while True:
         name = st.choose_target(bb)
         if name is None:
@@ -109,13 +123,13 @@ def scan(c: Controller) -> str:
             path = [sk.q(), q_pre, q_grasp, q_lift] + _place_path(c, "static", q_lift)[1:]
         except PLAN_ERRORS as err:
             bb.skipped.add(name)
-            bb.fail(_state(c), f"{name} skipped: {type(err).__name__}: {err}")
+            _fail(c, f"{name} skipped: {type(err).__name__}: {err}")
             continue
         estimate = _estimate(c, path, grippers=3, extra_s=0.0)
         if not _fits(c, estimate, f"a cycle on {name}"):
             return "stop"
         c.cycle = Cycle(grasp, q_pre, estimate)
-        bb.target, bb.grasp = name, grasp
+        bb.target, bb.grasp, bb.cycle_estimate_s = name, grasp, estimate
         return "found"
 
 
@@ -124,14 +138,14 @@ def _skip(c: Controller, err: Exception) -> str:
     g = c.cycle.grasp
     if g.kind == "static":
         c.bb.skipped.add(g.name)
-    c.bb.fail(_state(c), f"{g.name} skipped: {type(err).__name__}: {err}")
+    _fail(c, f"{g.name} skipped: {type(err).__name__}: {err}")
     return "skip"
 
 
 def approach(c: Controller) -> str:
     bb, sk, g = c.bb, c.skills, c.cycle.grasp
     if g.kind == "static" and g.name not in sk.perception.blocks(sk.time()):
-        bb.fail(_state(c), f"{g.name} went missing before the approach")
+        _fail(c, f"{g.name} went missing before the approach")
         bb.rescan = True
         return "lost"
     sk.open(c.deadline)
@@ -169,8 +183,8 @@ def verify(c: Controller) -> str:
             _forget(c, g.name)  # it leaves its place; the tower look finds it again
         return "held"
     tol = sk.tol
-    bb.fail(
-        _state(c),
+    _fail(
+        c,
         f"grasp of {g.name} missed: fingers at {1000 * state.width:.1f} mm "
         f"(a block reads {1000 * tol.grasp_width_min:.0f}-{1000 * tol.grasp_width_max:.0f} mm)",
     )
@@ -189,7 +203,7 @@ def retract(c: Controller) -> str:
     sk = c.skills
     sk.move_line(c.cycle.grasp.T_lift, c.deadline, "retract")
     if not sk.holding():
-        c.bb.fail(_state(c), f"{c.bb.holding} slipped out during the retract")
+        _fail(c, f"{c.bb.holding} slipped out during the retract")
         c.bb.holding = None
         c.bb.rescan = True
         return "fail"
@@ -197,13 +211,14 @@ def retract(c: Controller) -> str:
 
 
 def transit(c: Controller) -> str:
-    kind = c.cycle.grasp.kind if c.cycle is not None else ("dynamic" if c.phase == "Dynamic" else "static")
+    kind = _held_kind(c)
     place = c.strategy.place(c.bb, kind)
     if c.cycle is not None:
         c.cycle.place = place
     else:  # Recover sent a held block here without a cycle
-        c.cycle = Cycle(GraspPlan(c.bb.holding or "unknown", kind, *(place.T_preplace,) * 3, place.q_seed),
-                        place.q_seed, 0.0, place)  # fmt: skip
+        T = place.T_preplace
+        grasp = GraspPlan(c.bb.holding or "unknown", kind, T, T, T, place.q_seed)
+        c.cycle = Cycle(grasp, place.q_seed, 0.0, place)
     c.skills.move_joints(c.skills.ik(place.T_preplace, place.q_seed), c.deadline, "transit")
     return "ok"
 
@@ -216,7 +231,7 @@ def lower(c: Controller) -> str:
 def release(c: Controller) -> str:
     state = c.skills.open(c.deadline)
     if not c.skills.released(state):
-        c.bb.fail(_state(c), f"fingers did not open: {1000 * state.width:.1f} mm")
+        _fail(c, f"fingers did not open: {1000 * state.width:.1f} mm")
         return "stuck"
     c.placed = (c.bb.holding or c.cycle.grasp.name, c.cycle.grasp.kind)
     c.bb.holding = None
@@ -238,12 +253,12 @@ def measure_tower(c: Controller, detections, place: PlacePlan, name: str, kind: 
     else:
         bb.tower_height += size
         bb.tower_measured = False
-        bb.fail(_state(c), f"tower not seen after placing {name}: height assumed one block higher")
+        _fail(c, f"tower not seen after placing {name}: height assumed one block higher")
     if bb.tower_count(size) > before:
         bb.stacked[kind] += 1
         bb.tower_blocks.append(name)
     else:
-        bb.fail(_state(c), f"{name} not on the tower: measured height {1000 * bb.tower_height:.0f} mm")
+        _fail(c, f"{name} not on the tower: measured height {1000 * bb.tower_height:.0f} mm")
 
 
 def retreat(c: Controller) -> str:
@@ -287,7 +302,7 @@ def dynamic_wait(c: Controller) -> str:
         sk.move_joints(q_wait, c.deadline, "to the waiting pose")
     sk.wait(plan.wait_s, c.deadline)
     c.cycle = Cycle(plan.grasp, q_wait, estimate)
-    bb.target, bb.grasp = plan.grasp.name, plan.grasp
+    bb.target, bb.grasp, bb.cycle_estimate_s = plan.grasp.name, plan.grasp, estimate
     return "ok"
 
 
@@ -303,17 +318,17 @@ def recover(c: Controller) -> str:
     _best_effort(c, "backing up", lambda: sk.lift(RECOVER_LIFT, c.deadline))
     if holding:
         c.held_recoveries += 1
-        kind = c.cycle.grasp.kind if c.cycle is not None else ("dynamic" if c.phase == "Dynamic" else "static")
+        kind = _held_kind(c)
         in_time = sk.time() < bb.match_end + st.overtime_s - st.cycle_margin_s
         if c.held_recoveries <= MAX_HELD_RECOVERIES and in_time:
             return "placedynamic" if kind == "dynamic" else "placestatic"
-        bb.fail(_state(c), f"set {bb.holding} down where it was (could not place it)")
+        _fail(c, f"set {bb.holding} down where it was (could not place it)")
         _best_effort(c, "setting down", lambda: sk.open(c.deadline))
         bb.holding = None
     else:
         _best_effort(c, "opening", lambda: sk.open(c.deadline))
     c.cycle = None
-    _best_effort(c, "to the safe pose", lambda: sk.move_joints(st.safe_pose(), c.deadline, "to safe"))
+    _best_effort(c, "to the safe pose", lambda: sk.move_joints(st.safe_pose(), c.deadline, "safe"))
     if sk.time() >= bb.match_end:
         bb.stop_reason = bb.stop_reason or "match time is up"
         return "stop"

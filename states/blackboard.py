@@ -60,6 +60,7 @@ class Blackboard:
     rescan: bool = True  # the detections are stale: look again before choosing
     dynamic_attempts: int = 0  # [1] dynamic closes since the last reset
     recoveries: int = 0  # [1] times in Recover
+    cycle_estimate_s: float = 0.0  # [s] planned duration (with margins) of the last cycle started
     stop_reason: str = ""
 
     @property
@@ -85,6 +86,7 @@ class Blackboard:
             "skipped": sorted(self.skipped),
             "holding": self.holding,
             "stop_reason": self.stop_reason,
+            "recoveries": self.recoveries,
             "detections": {
                 name: {
                     "xyz": [round(float(v), 4) for v in d.T_base_block[:3, 3]],

@@ -13,8 +13,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
-from transitions.core import MachineError
-
 from settings.model import Settings
 from states import machine
 from states.actions import ACTIONS, Cycle
@@ -44,7 +42,9 @@ class MatchResult:
 class Controller:
     """Runs one match: the machine, the blackboard and the actions over the skills."""
 
-    def __init__(self, skills: Skills, strategy: Strategy, settings: Settings, clock_deadline: float):
+    def __init__(
+        self, skills: Skills, strategy: Strategy, settings: Settings, clock_deadline: float
+    ):
         self.skills = skills
         self.strategy = strategy
         self.settings = settings
@@ -79,11 +79,10 @@ class Controller:
         phase = machine.phase_of(state)
         if phase is not None:
             self.phase = phase
-        budget = self.strategy.budget(machine.local_name(state))
-        end = self.bb.match_end
-        if self.bb.holding is not None or state == "Recover" or machine.local_name(state) in FINISHING:
-            end += self.strategy.overtime_s
-        self.deadline = min(now + budget, end)
+        local = machine.local_name(state)
+        finishing = self.bb.holding is not None or state == "Recover" or local in FINISHING
+        end = self.bb.match_end + (self.strategy.overtime_s if finishing else 0.0)
+        self.deadline = min(now + self.strategy.budget(local), end)
 
     def _act(self, event) -> None:
         self._pending = self._clock()
@@ -94,9 +93,10 @@ class Controller:
     def _clock(self) -> str | None:
         """The match clock's verdict before a state acts: None to let it act, else a trigger.
 
-        Once the match is over, a state that holds nothing ends the match (Verify still reads
-        the fingers, Retreat still backs off and measures the tower; Recover decides itself); a held block is still placed until
-        the strategy's overtime passes, then Recover sets it down.
+        Once the match is over, a state that holds nothing ends the match (but Verify still
+        reads the fingers, Retreat still backs off and measures the tower, Recover decides for
+        itself); a held block is still placed until the strategy's overtime passes, then
+        Recover sets it down.
         """
         now = self.skills.time()
         self.bb.now = now
@@ -119,30 +119,22 @@ class Controller:
         self._pending = "fail"
 
     # -- the loop -------------------------------------------------------------------------
-    def _fire(self, trigger: str) -> None:
-        try:
-            self.model.trigger(trigger)
-        except MachineError as err:  # an action returned an outcome the table lacks: a bug
-            self.bb.fail(self.model.state, f"no transition {trigger!r}: {err}")
-            self._pending = "fail" if trigger != "fail" else None
-            if self._pending is None:
-                raise
-
     def run(self) -> MatchResult:
+        """Fire `start`, then each state's outcome, until Done (or MAX_TICKS, a bug guard)."""
         t0 = self.skills.time()
         self.bb.now = t0
-        self._fire("start")
+        self.model.trigger("start")
         ticks = 0
         while self.model.state != machine.FINAL:
             ticks += 1
-            trigger = self._pending
-            if ticks > MAX_TICKS or trigger is None:
-                self.bb.fail(self.model.state, f"no way on after {ticks} ticks (outcome {trigger!r})")
-                trigger = "stop" if self.model.state == "Recover" else "fail"
-                if ticks > MAX_TICKS + 3:
-                    break
-            self._pending = None
-            self._fire(trigger)
+            if ticks > MAX_TICKS:
+                self.bb.fail(self.model.state, f"gave up after {MAX_TICKS} transitions")
+                self.bb.stop_reason = "transition limit reached"
+                break
+            # None here means an action returned nothing; an outcome the table lacks from this
+            # state raises MachineError, which on_exception turns into "fail" like any error.
+            trigger, self._pending = self._pending or "fail", None
+            self.model.trigger(trigger)
         return MatchResult(
             transitions=self.records,
             failures=[f.as_dict() for f in self.bb.failures],

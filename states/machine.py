@@ -25,15 +25,18 @@ from transitions.extensions import HierarchicalGraphMachine
 
 SEPARATOR = "_"  # transitions' default nested-state separator; no state name contains it
 
-GRASP = {"name": "Grasp", "children": ["Approach", "Descend", "Close", "Verify"], "initial": "Approach"}
-PLACE = {"name": "Place", "children": ["Transit", "Lower", "Release", "Retreat"], "initial": "Transit"}
+GRASP = {"name": "Grasp", "initial": "Approach",
+         "children": ["Approach", "Descend", "Close", "Verify"]}  # fmt: skip
+PLACE = {"name": "Place", "initial": "Transit",
+         "children": ["Transit", "Lower", "Release", "Retreat"]}  # fmt: skip
 PHASES = ("Static", "Dynamic")
 FIRST = {"Static": "Scan", "Dynamic": "DynamicWait"}  # the state each phase's cycle starts in
 
 STATES = [
     "Idle",
-    {"name": "Static", "children": ["Scan", GRASP, "Retract", PLACE], "initial": "Scan"},
-    {"name": "Dynamic", "children": ["DynamicWait", GRASP, "Retract", PLACE], "initial": "DynamicWait"},
+    {"name": "Static", "initial": "Scan", "children": ["Scan", GRASP, "Retract", PLACE]},
+    {"name": "Dynamic", "initial": "DynamicWait",
+     "children": ["DynamicWait", GRASP, "Retract", PLACE]},
     {"name": "Done", "final": True},
     "Recover",
 ]

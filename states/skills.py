@@ -55,9 +55,8 @@ class Skills:
         self.rs = robot_settings
         self.safety = safety
         self.tol = tolerances
-        self.limits = traj.Limits.scaled(
-            robot_settings.velocity_scale, robot_settings.acceleration_scale, robot_settings.jerk_scale
-        )
+        rs = robot_settings
+        self.limits = traj.Limits.scaled(rs.velocity_scale, rs.acceleration_scale, rs.jerk_scale)
         self.dt = 1.0 / robot_settings.control_hz  # [s]
 
     # -- reading --------------------------------------------------------------------------
@@ -114,8 +113,9 @@ class Skills:
         if dp < NOOP_LINE_TOL and dr < NOOP_ROT_TOL:
             return 0.0
         trajectory = traj.plan_line(
-            q0, T_goal, self.limits, self.dt, self.tol.line_deviation, margin=self.safety.joint_margin
-        )
+            q0, T_goal, self.limits, self.dt, self.tol.line_deviation,
+            margin=self.safety.joint_margin,
+        )  # fmt: skip
         self._run(trajectory, deadline, what)
         return trajectory.duration
 

@@ -126,7 +126,7 @@ class FakeRobot:
 
     def gripper(self, width: float, force: float, deadline: float) -> GripperState:
         target = float(np.clip(width, 0.0, panda.GRIPPER_MAX_WIDTH))
-        if target > self.width:  # opening
+        if target >= self.width:  # opening (or staying open)
             self.world.drop()
             self.width = target
         else:  # closing: stop at a block if one is caught
@@ -135,7 +135,8 @@ class FakeRobot:
                 caught = self.world.catch(kinematics.forward(self.q))
             self.closes += 1
             self.width = BLOCK if caught else target
-        self.t = min(self.t + GRIPPER_S + panda.GRIPPER_MAX_WIDTH / self.gripper_speed, max(deadline, self.t))
+        took = GRIPPER_S + panda.GRIPPER_MAX_WIDTH / self.gripper_speed  # [s]
+        self.t = min(self.t + took, max(deadline, self.t))
         return self.gripper_state()
 
     def gripper_state(self) -> GripperState:

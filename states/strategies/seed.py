@@ -75,8 +75,10 @@ class SeedStrategy(Strategy):
         ]  # fmt: skip
         if not options:
             return None
-        best = min(options, key=lambda d: (bb.attempts.get(d.name, 0), float(np.hypot(*d.T_base_block[:2, 3]))))
-        return best.name
+        def order(d: Detection) -> tuple[int, float]:
+            return bb.attempts.get(d.name, 0), float(np.hypot(*d.T_base_block[:2, 3]))
+
+        return min(options, key=order).name
 
     def grasp(self, bb: Blackboard, detection: Detection) -> GraspPlan:
         p = detection.T_base_block[:3, 3].copy()
@@ -122,4 +124,5 @@ class SeedStrategy(Strategy):
         q_seed = self.seed_for(T_hover)
         name = f"dynamic{bb.stacked['dynamic'] + 1}"
         grasp = GraspPlan(name, "dynamic", T_wait, T_wait, T_lift, q_seed)
-        return DynamicPlan(T_hover, q_seed, s.strategy.dynamic_wait_s, s.strategy.dynamic_attempts, grasp)
+        wait, attempts = s.strategy.dynamic_wait_s, s.strategy.dynamic_attempts
+        return DynamicPlan(T_hover, q_seed, wait, attempts, grasp)

@@ -1,0 +1,275 @@
+"""The state machine and its tick loop over the scripted FakeRobot / FakePerception (no simulator).
+
+The diagram snapshot test compares against tests/snapshots/machine.mmd; after an intended change
+of the table, regenerate it with `UPDATE_SNAPSHOTS=1 .venv/bin/python -m pytest -q
+tests/test_machine.py -k snapshot` and review the diff.
+"""
+
+from __future__ import annotations
+
+import os
+from collections import deque
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from settings.model import Settings
+from states import diagram, machine
+from states.controller import run_match
+from states.strategies import get_strategy
+from states.strategy import UnknownStrategyError
+from test_skills import BLOCK, FakePerception, FakeRobot, FakeWorld, block_pose
+
+SNAPSHOT = Path(__file__).parent / "snapshots" / "machine.mmd"
+TOWER_XY_TOL = 0.002  # [m] a stacked block's centre from the tower centre
+LEVEL_TOL = 0.006  # [m] a stacked block's centre from its level's height
+STATIC_XY = (0.562, 0.169)  # [m] blue static platform centre, robot-local
+TOWER_XY = (0.562, -0.13)  # [m] seed tower centre for blue
+
+
+def settings(duration: float = 240.0, static_only: bool = True) -> Settings:
+    s = Settings(team="blue")
+    s.match.duration_s = duration
+    s.strategy.static_only = static_only
+    return s
+
+
+def play(blocks, duration=240.0, static_only=True, perception_kw=None, **robot_kw):
+    s = settings(duration, static_only)
+    world = FakeWorld(blocks)
+    robot = FakeRobot(world, **robot_kw)
+    perception = FakePerception(world, **(perception_kw or {}))
+    result = run_match(robot, perception, s, get_strategy("seed")(s), duration)
+    return result, world, robot
+
+
+def on_tower(world: FakeWorld, name: str, level: int) -> bool:
+    T = world.blocks[name]
+    xy_ok = np.hypot(T[0, 3] - TOWER_XY[0], T[1, 3] - TOWER_XY[1]) < TOWER_XY_TOL
+    return xy_ok and abs(T[2, 3] - (0.2 + BLOCK / 2 + level * BLOCK)) < LEVEL_TOL
+
+
+def triggers(result) -> list[tuple[str, str, str]]:
+    return [(r["source"], r["dest"], r["trigger"]) for r in result.transitions]
+
+
+# -- the table ----------------------------------------------------------------------------
+def test_every_state_reachable_and_none_a_dead_end():
+    """From Idle every leaf state is reachable, every state but Done has a way out, and Done is
+    reachable from every state."""
+    edges = machine.leaf_transitions()
+    out: dict[str, set[str]] = {s: set() for s in machine.LEAVES}
+    back: dict[str, set[str]] = {s: set() for s in machine.LEAVES}
+    for _, src, dst in edges:
+        out[src].add(dst)
+        back[dst].add(src)
+
+    def closure(start, graph):
+        seen, todo = {start}, deque([start])
+        while todo:
+            for nxt in graph[todo.popleft()]:
+                if nxt not in seen:
+                    seen.add(nxt)
+                    todo.append(nxt)
+        return seen
+
+    assert closure(machine.INITIAL, out) == set(machine.LEAVES), "unreachable states"
+    assert [s for s in machine.LEAVES if not out[s] and s != machine.FINAL] == [], "dead ends"
+    assert closure(machine.FINAL, back) == set(machine.LEAVES), "states that cannot finish"
+    assert not out[machine.FINAL], "Done must be final"
+
+
+def test_no_state_name_contains_the_separator():
+    """Leaf names split into parts without the separator, so nesting stays unambiguous."""
+    for s in machine.STATES:
+        stack = [s]
+        while stack:
+            st = stack.pop()
+            name = st if isinstance(st, str) else st["name"]
+            assert machine.SEPARATOR not in name, name
+            if isinstance(st, dict):
+                stack.extend(st.get("children", []))
+
+
+def test_unknown_state_error_lists_valid_states():
+    """Asking for the phase of an unknown state names the valid ones."""
+    with pytest.raises(machine.UnknownStateError, match="Static_Scan"):
+        machine.phase_of("Scanning")
+
+
+def test_mermaid_diagram_matches_snapshot():
+    """The exported mermaid diagram equals tests/snapshots/machine.mmd (UPDATE_SNAPSHOTS=1
+    rewrites it)."""
+    text = diagram.export("mermaid")
+    if os.environ.get("UPDATE_SNAPSHOTS"):
+        SNAPSHOT.parent.mkdir(exist_ok=True)
+        SNAPSHOT.write_text(text)
+    assert text == SNAPSHOT.read_text()
+
+
+def test_dot_diagram_has_every_state_and_edge():
+    """The dot export names every leaf state and one edge per distinct (source, dest)."""
+    text = diagram.export("dot")
+    for leaf in machine.LEAVES:
+        assert f'"{leaf}" [label=' in text, leaf
+    pairs = {(s, d) for _, s, d in machine.TRANSITIONS}
+    assert text.count(" -> ") == len(pairs) + 1  # + the start arrow
+
+
+def test_unknown_format_and_strategy_errors():
+    """Unknown diagram formats and strategy names fail with messages listing the valid ones."""
+    with pytest.raises(diagram.DiagramError, match="mermaid, dot, svg, png"):
+        diagram.export("pdf")
+    with pytest.raises(UnknownStrategyError, match="seed"):
+        get_strategy("nope")
+
+
+# -- matches ------------------------------------------------------------------------------
+def test_grasp_fails_then_succeeds():
+    """A first close on nothing is a miss back to Scan; the second try holds and stacks it."""
+    name = "cube0_static"
+    result, world, robot = play({name: block_pose(*STATIC_XY, yaw=0.3)}, misses={0})
+    steps = triggers(result)
+    assert ("Static_Grasp_Verify", "Static_Scan", "missed") in steps
+    assert ("Static_Grasp_Verify", "Static_Retract", "held") in steps
+    assert any("missed" in f["reason"] for f in result.failures)
+    assert result.blackboard.attempts[name] == 2
+    assert result.stacked == {"static": 1, "dynamic": 0}
+    assert on_tower(world, name, 0), world.blocks[name][:3, 3]
+    assert result.final_state == "Done"
+
+
+def test_four_blocks_stacked_with_measured_heights():
+    """Four static blocks end on the tower, each place pose set by the measured tower height."""
+    grid = [(-0.06, -0.06), (0.06, -0.06), (-0.06, 0.06), (0.06, 0.06)]  # [m]
+    blocks = {f"cube{i}_static": block_pose(STATIC_XY[0] + dx, STATIC_XY[1] + dy, yaw=0.2 * i)
+              for i, (dx, dy) in enumerate(grid)}
+    result, world, _ = play(blocks)
+    assert result.stacked["static"] == 4
+    levels = sorted(world.blocks[n][2, 3] for n in blocks)
+    for level, name in enumerate(result.blackboard.tower_blocks):
+        assert on_tower(world, name, level), (name, level, world.blocks[name][:3, 3])
+    assert result.blackboard.tower_height == pytest.approx(4 * BLOCK, abs=LEVEL_TOL)
+    assert levels[-1] == pytest.approx(0.2 + 3.5 * BLOCK, abs=LEVEL_TOL)
+
+
+def test_ik_error_skips_a_block():
+    """A block believed out of reach is skipped with a failure; the reachable one is stacked."""
+    far, near = "cube0_static", "cube1_static"
+    blocks = {far: block_pose(*STATIC_XY), near: block_pose(STATIC_XY[0] - 0.06, STATIC_XY[1])}
+    wrong = {far: block_pose(1.3, 0.169)}  # [m] beyond the arm's reach
+    result, world, _ = play(blocks, perception_kw={"poses": wrong})
+    assert far in result.blackboard.skipped
+    assert any(far in f["reason"] and "IKError" in f["reason"] for f in result.failures)
+    assert result.stacked["static"] == 1 and result.blackboard.tower_blocks == [near]
+    assert on_tower(world, near, 0)
+
+
+def test_exception_lands_in_recover_and_match_goes_on():
+    """A backend exception mid-cycle goes to Recover, which re-scans; the block is still stacked."""
+    name = "cube0_static"
+    result, world, _ = play({name: block_pose(*STATIC_XY)}, raise_on_execute={2})
+    steps = triggers(result)
+    fails = [s for s in steps if s[1] == "Recover"]
+    assert fails and fails[0][2] == "fail", steps
+    assert any("BackendError" in f["reason"] for f in result.failures)
+    assert ("Recover", "Static_Scan", "rescan") in steps
+    assert result.stacked["static"] == 1 and on_tower(world, name, 0)
+    assert result.final_state == "Done"
+
+
+def test_time_runs_out_mid_cycle_block_still_placed():
+    """When the arm slows after the grasp so that time runs out mid-cycle, the held block is
+    still placed (in overtime) and the match ends in Done holding nothing."""
+    name = "cube0_static"
+    blocks = {name: block_pose(*STATIC_XY)}
+    ref, _, _ = play(blocks)
+    t_found = next(r["t"] for r in ref.transitions if r["trigger"] == "found")
+    end = t_found + ref.blackboard.cycle_estimate_s  # [s] the cycle just fits when it starts
+    result, world, robot = play(blocks, duration=end, slowdown=8.0, slow_from=1)
+    lowered = next(r["t"] for r in result.transitions if r["dest"] == "Static_Place_Lower")
+    assert lowered > end, "the block should still be held when time runs out"
+    assert result.final_state == "Done" and result.blackboard.holding is None
+    assert world.held is None and on_tower(world, name, 0), world.blocks[name][:3, 3]
+    assert result.stacked["static"] == 1
+    assert result.transitions[-1]["trigger"] == "timeup"
+
+
+def test_overtime_passes_block_set_down():
+    """When the arm is too slow to place a held block even in overtime, Recover sets it down and
+    the match ends in Done with nothing in the gripper."""
+    name = "cube0_static"
+    blocks = {name: block_pose(*STATIC_XY)}
+    ref, _, _ = play(blocks)
+    t_found = next(r["t"] for r in ref.transitions if r["trigger"] == "found")
+    end = t_found + ref.blackboard.cycle_estimate_s
+    result, world, _ = play(blocks, duration=end, slowdown=40.0, slow_from=1)
+    assert any(r["dest"] == "Recover" for r in result.transitions)
+    assert any("set cube0_static down" in f["reason"] for f in result.failures)
+    assert result.final_state == "Done" and world.held is None
+    assert result.blackboard.holding is None and result.stacked["static"] == 0
+
+
+def test_no_cycle_starts_without_time_to_finish():
+    """With too little match time for one cycle, Scan stops the match and nothing is grasped."""
+    result, world, robot = play({"cube0_static": block_pose(*STATIC_XY)}, duration=4.0)
+    assert robot.closes == 0
+    assert "no time" in result.blackboard.stop_reason
+    assert ("Static_Scan", "Done", "stop") in triggers(result)
+
+
+def test_missing_block_triggers_rescan():
+    """A target perception drops before the approach is 'lost'; the next Scan looks again."""
+    name = "cube0_static"
+    s = settings()
+    world = FakeWorld({name: block_pose(*STATIC_XY)})
+    robot = FakeRobot(world)
+
+    class DroppingPerception(FakePerception):
+        """Forgets the block once, right after the first scan's frames."""
+
+        def blocks(self, now=None):
+            out = super().blocks(now)
+            if self.updates == 2 and not getattr(self, "dropped", False):
+                self.dropped = True
+                self.known.clear()
+            return out
+
+    perception = DroppingPerception(world)
+    result = run_match(robot, perception, s, get_strategy("seed")(s), 240.0)
+    steps = triggers(result)
+    assert ("Static_Grasp_Approach", "Static_Scan", "lost") in steps
+    assert perception.updates >= 4, "Scan should have looked again"
+    assert result.stacked["static"] == 1
+
+
+def test_dynamic_block_grasped_at_waiting_pose_and_stacked():
+    """After the static blocks the seed waits on the ring, catches a passing block and stacks it
+    on top with its roll; the match then ends in Done by time."""
+    s = settings(duration=90.0, static_only=False)
+    strategy = get_strategy("seed")(s)
+    T_wait = strategy.wait_pose()
+    world = FakeWorld(
+        {"cube0_static": block_pose(*STATIC_XY), "cube8_dynamic": block_pose(*T_wait[:3, 3])}
+    )
+    robot = FakeRobot(world)
+    perception = FakePerception(world)
+    result = run_match(robot, perception, s, strategy, 90.0)
+    steps = triggers(result)
+    assert ("Static_Scan", "Dynamic_DynamicWait", "cleared") in steps
+    assert ("Dynamic_Grasp_Verify", "Dynamic_Retract", "held") in steps
+    assert result.stacked == {"static": 1, "dynamic": 1}
+    assert on_tower(world, "cube8_dynamic", 1), world.blocks["cube8_dynamic"][:3, 3]
+    assert result.final_state == "Done" and world.held is None
+
+
+def test_transition_records_are_complete_and_in_time_order():
+    """Every transition is one record {t, source, dest, trigger}, chained and in backend time."""
+    result, _, _ = play({"cube0_static": block_pose(*STATIC_XY)})
+    recs = result.transitions
+    assert recs[0]["source"] == "Idle" and recs[0]["trigger"] == "start"
+    for a, b in zip(recs[:-1], recs[1:]):
+        assert b["source"] == a["dest"] and b["t"] >= a["t"]
+    assert recs[-1]["dest"] == "Done"
+    assert all(set(r) == {"t", "source", "dest", "trigger"} for r in recs)
