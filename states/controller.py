@@ -11,7 +11,7 @@ over, a state that holds nothing ends the match (`timeup`), a held block is stil
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Callable
 
 from settings.model import Settings
 from states import machine
@@ -43,9 +43,15 @@ class Controller:
     """Runs one match: the machine, the blackboard and the actions over the skills."""
 
     def __init__(
-        self, skills: Skills, strategy: Strategy, settings: Settings, clock_deadline: float
+        self,
+        skills: Skills,
+        strategy: Strategy,
+        settings: Settings,
+        clock_deadline: float,
+        on_transition: Callable[[dict, dict[str, int]], None] | None = None,
     ):
         self.skills = skills
+        self.on_transition = on_transition  # called with (record, stacked) after each transition
         self.strategy = strategy
         self.settings = settings
         self.bb = Blackboard(team=settings.team, match_end=float(clock_deadline))
@@ -73,9 +79,11 @@ class Controller:
         now = self.skills.time()
         self.bb.now = now
         state = self.model.state
-        self.records.append(
-            {"t": round(now, 3), "source": self._source, "dest": state, "trigger": event.event.name}
-        )
+        record = {"t": round(now, 3), "source": self._source, "dest": state,
+                  "trigger": event.event.name}  # fmt: skip
+        self.records.append(record)
+        if self.on_transition is not None:
+            self.on_transition(record, dict(self.bb.stacked))
         phase = machine.phase_of(state)
         if phase is not None:
             self.phase = phase
@@ -151,9 +159,12 @@ def run_match(
     settings: Settings,
     strategy: Strategy,
     clock_deadline: float | None = None,
+    *,
+    on_transition: Callable[[dict, dict[str, int]], None] | None = None,
 ) -> MatchResult:
     """Play one match from the start signal until Done; `clock_deadline` [s] is the backend
-    time the match ends (default: settings.match.duration_s)."""
+    time the match ends (default: settings.match.duration_s). `on_transition(record, stacked)`
+    is called after every transition (progress display)."""
     skills = Skills(robot, perception, settings.robot, settings.safety, settings.tolerances)
     end = settings.match.duration_s if clock_deadline is None else clock_deadline
-    return Controller(skills, strategy, settings, end).run()
+    return Controller(skills, strategy, settings, end, on_transition).run()
