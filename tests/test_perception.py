@@ -20,7 +20,7 @@ from app.perception.rotations import (
 from settings.model import ArenaSettings
 
 ARENA = ArenaSettings()
-TAG_POS_TOL = 0.008  # [m] one tag, IPPE alone, 0.3-0.5 m away
+TAG_POS_TOL = 0.012  # [m] one tag, IPPE alone, 0.3-0.5 m away (grazing side faces: ~1 cm)
 TAG_ROT_TOL = math.radians(4.0)  # [rad] one tag, IPPE alone (flips excluded by the view)
 REST_POS_TOL = 0.001  # [m] a resting block refined from its corners
 REST_ROT_TOL = math.radians(1.0)  # [rad] ditto

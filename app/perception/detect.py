@@ -23,6 +23,7 @@ REFINE_METHODS = {
     "contour": cv2.aruco.CORNER_REFINE_CONTOUR,
     "apriltag": cv2.aruco.CORNER_REFINE_APRILTAG,
 }
+DEFAULT_REFINE = "contour"  # measured best and fastest: see benchmarks/perception.py
 SUBPIX_WIN_PX = 3  # [px] half window of the sub-pixel corner search
 SUBPIX_MAX_ITER = 30  # [iterations]
 SUBPIX_EPS_PX = 0.01  # [px] corner refinement stops below this step
@@ -52,16 +53,23 @@ class TagObservation:
 
     def T_base_block(self, i: int = 0, block_size: float = 0.05) -> np.ndarray:
         """The block pose implied by solution i: T_base_camera T_camera_tag inv(T_block_tag)."""
-        return (
-            self.T_base_camera
-            @ self.T_camera_tag[i]
-            @ np.linalg.inv(T_block_tag(self.face, block_size))
-        )
+        return self.T_base_camera @ self.T_camera_tag[i] @ T_tag_block(self.face, block_size)
 
     @property
     def side_px(self) -> float:
         """[px] mean side length of the tag in the image."""
         return float(np.mean(np.linalg.norm(self.corners - np.roll(self.corners, 1, 0), axis=1)))
+
+
+_T_TAG_BLOCK: dict[tuple[int, float], np.ndarray] = {}
+
+
+def T_tag_block(face: int, block_size: float = 0.05) -> np.ndarray:
+    """inv(T_block_tag(face)), cached: the block centre in the tag frame."""
+    key = (face, block_size)
+    if key not in _T_TAG_BLOCK:
+        _T_TAG_BLOCK[key] = np.linalg.inv(T_block_tag(face, block_size))
+    return _T_TAG_BLOCK[key]
 
 
 def tag_corners(tag_size: float) -> np.ndarray:
@@ -80,7 +88,8 @@ def _pose(rvec, tvec) -> np.ndarray:
 class TagDetector:
     """tag36h11 detection with sub-pixel corners and IPPE_SQUARE poses."""
 
-    def __init__(self, tag_size: float = 0.03773, block_size: float = 0.05, refine: str = "subpix"):
+    def __init__(self, tag_size: float = 0.03773, block_size: float = 0.05,
+                 refine: str = DEFAULT_REFINE):
         if refine not in REFINE_METHODS:
             raise PerceptionError(f"refine must be one of {sorted(REFINE_METHODS)}, not {refine!r}")
         if not 0 < tag_size < block_size:

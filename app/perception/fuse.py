@@ -22,8 +22,10 @@ from app.perception.detect import TagObservation
 from app.perception.refine import refine_free, refine_resting, top_face_pose
 from app.perception.regions import Regions
 from app.perception.rotations import (
-    angle_modulo_symmetry, chordal_mean, nearest_symmetry, rot_z, up_axis,
+    angle_modulo_symmetry, chordal_mean, nearest_symmetry, pairwise_symmetric_cosines, rot_z,
+    up_axis,
 )
+from app.tags import T_block_tag
 
 AGREE_ROT = math.radians(12.0)  # [rad] tags of one block agreeing on its rotation
 REPROJ_ADMIT_PX = 2.0  # [px] an IPPE hypothesis worse than this is not considered
@@ -63,17 +65,20 @@ def _hypotheses(obs: list[TagObservation], block_size: float):
 def consensus(obs: list[TagObservation], block_size: float):
     """(reference pose, kept observations, rejected count) of one block's tags in one frame."""
     hyps = _hypotheses(obs, block_size)
-    best = None
-    for _, T, e in hyps:
-        support = {i for i, T2, _ in hyps if angle_modulo_symmetry(T2[:3, :3], T[:3, :3]) <= AGREE_ROT}
-        tilt = up_axis(T[:3, :3])[2]
-        key = (len(support), -tilt, -e)
-        if best is None or key > best[0]:
-            best = (key, T)
-    T_ref = best[1]
+    owner = np.array([i for i, _, _ in hyps])
+    Ts = np.array([T for _, T, _ in hyps])
+    agree = pairwise_symmetric_cosines(Ts[:, :3, :3]) >= math.cos(AGREE_ROT)
+    best, ref = None, 0
+    for h, (_, T, e) in enumerate(hyps):
+        support = len(set(owner[agree[h]].tolist()))
+        key = (support, -up_axis(T[:3, :3])[2], -e)
+        if best is None or key > best:
+            best, ref = key, h
+    T_ref = Ts[ref]
     kept, Rs, ps = [], [], []
     for i, o in enumerate(obs):
-        own = [(angle_modulo_symmetry(T[:3, :3], T_ref[:3, :3]), T) for k, T, _ in hyps if k == i]
+        own = [(angle_modulo_symmetry(Ts[h, :3, :3], T_ref[:3, :3]), Ts[h])
+               for h in np.flatnonzero(owner == i)]
         ang, T = min(own, key=lambda a: a[0])
         if ang <= AGREE_ROT:
             kept.append(o)
@@ -90,12 +95,13 @@ def estimate_block(obs: list[TagObservation], regions: Regions | None, tag_size:
     """One block's pose from its tags in one frame (all `obs` share the block and the camera)."""
     T, kept, rejected = consensus(obs, block_size)
     t, n = obs[0].t, len(kept)
-    free = refine_free(T, kept, tag_size, block_size) if n >= 2 else None
-    if free is not None and free[1] <= REFINE_MAX_PX:
-        T = free[0]
-    z_rest = None
-    if regions is not None and up_axis(T[:3, :3])[2] <= RESTING_TILT:
-        z_rest = regions.resting_z(T[:3, 3], RESTING_Z_TOL)
+    free = None
+    z_rest = _resting_z(T, regions)
+    if z_rest is None and n >= 2:  # IPPE's depth may be off: decide again on a 6-DoF fit
+        free = refine_free(T, kept, tag_size, block_size)
+        if free[1] <= REFINE_MAX_PX:
+            T = free[0]
+            z_rest = _resting_z(T, regions)
     if z_rest is not None:
         T_init = T
         for o in kept:
@@ -115,9 +121,13 @@ def estimate_block(obs: list[TagObservation], regions: Regions | None, tag_size:
     return BlockEstimate(obs[0].block, T, t, n, rejected, rms, False)
 
 
-def _face_normal(face: int) -> np.ndarray:
-    from app.tags import T_block_tag
+def _resting_z(T: np.ndarray, regions: Regions | None) -> float | None:
+    if regions is None or up_axis(T[:3, :3])[2] > RESTING_TILT:
+        return None
+    return regions.resting_z(T[:3, 3], RESTING_Z_TOL)
 
+
+def _face_normal(face: int) -> np.ndarray:
     return T_block_tag(face)[:3, 2]
 
 

@@ -16,7 +16,7 @@ from collections import defaultdict
 
 import numpy as np
 
-from app.perception.detect import TagDetector
+from app.perception.detect import DEFAULT_REFINE, TagDetector
 from app.perception.fuse import BlockEstimate, BlockTrack, estimate_block
 from app.perception.regions import Regions
 from app.perception.turntable import TurntableTracker
@@ -38,7 +38,7 @@ def _confidence(est: BlockEstimate, frames: int, in_region: bool) -> float:
 class Perception:
     """Tag detection, per-block fusion over frames, and the turntable tracker, for one team."""
 
-    def __init__(self, arena: ArenaSettings, team: str, refine: str = "subpix"):
+    def __init__(self, arena: ArenaSettings, team: str, refine: str = DEFAULT_REFINE):
         self.arena = arena
         self.team = team
         self.regions = Regions(arena, team)

@@ -14,7 +14,7 @@ import math
 import cv2
 import numpy as np
 
-from app.perception.detect import TagObservation, tag_corners
+from app.perception.detect import T_tag_block, TagObservation, tag_corners
 from app.perception.rotations import rot_z, snap_upright, up_axis
 from app.tags import T_block_tag
 
@@ -68,7 +68,7 @@ def top_face_pose(o: TagObservation, z_top: float, tag_size: float, block_size: 
     T_base_tag = np.eye(4)
     T_base_tag[:3, :3] = R_base_tag
     T_base_tag[:3, 3] = [c[0], c[1], z_top]
-    return T_base_tag @ np.linalg.inv(T_block_tag(o.face, block_size)), rms
+    return T_base_tag @ T_tag_block(o.face, block_size), rms
 
 
 def per_tag_rms(T: np.ndarray, obs: list[TagObservation], tag_size: float, block_size: float):

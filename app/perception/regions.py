@@ -52,10 +52,20 @@ class Regions:
                    arena.turntable_radius, True, arena.turntable_height, 1),
         )
 
-    def locate(self, p, z_tol: float = 0.5) -> Region | None:
-        """The region whose footprint holds p (xy) with p's z above its surface (within z_tol
-        of the lowest resting centre or higher), or None."""
-        for r in self.all:
+        # The other team's platforms: blocks rest there too (a known height to refine with),
+        # but they are not ours to act on. Their y, robot-local: -m (y_blue + 2 base_world_y).
+        far = lambda y: -m * (y + 2 * arena.base_world_y)  # noqa: E731
+        self.opponent = (
+            Region("opponent_static", (arena.static_platform_xy[0], far(arena.static_platform_xy[1])),
+                   arena.platform_size / 2, False, arena.platform_height, 1),
+            Region("opponent_goal", (arena.goal_platform_xy[0], far(arena.goal_platform_xy[1])),
+                   arena.platform_size / 2, False, arena.platform_height, MAX_STACK),
+        )
+
+    def locate(self, p, z_tol: float = 0.5, regions=None) -> Region | None:
+        """The region (of ours, unless `regions` says otherwise) whose footprint holds p (xy)
+        with p's z above its surface (within z_tol of the lowest resting centre or higher)."""
+        for r in self.all if regions is None else regions:
             if r.contains_xy(p[0], p[1]):
                 lowest = r.surface_z + self.block_size / 2
                 if lowest - z_tol <= p[2] <= lowest + r.levels * self.block_size + z_tol:
@@ -63,8 +73,9 @@ class Regions:
         return None
 
     def resting_z(self, p, tol: float) -> float | None:
-        """[m] the known block-centre height nearest p's z, if within tol and p is in a region."""
-        r = self.locate(p, z_tol=tol)
+        """[m] the known block-centre height nearest p's z, if within tol and p is over a
+        surface (ours or the opponent's)."""
+        r = self.locate(p, z_tol=tol, regions=self.all + self.opponent)
         if r is None:
             return None
         lowest = r.surface_z + self.block_size / 2

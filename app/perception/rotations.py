@@ -49,6 +49,13 @@ def nearest_symmetry(R: np.ndarray, R_ref: np.ndarray) -> np.ndarray:
     return R @ CUBE_SYMMETRIES[int(np.argmax(scores))]
 
 
+def pairwise_symmetric_cosines(Rs: np.ndarray) -> np.ndarray:
+    """(N, N) cos of the angle between every pair of (N, 3, 3) rotations, modulo symmetry."""
+    M = np.einsum("aji,bjk->abik", Rs, Rs)  # Ra^T Rb
+    traces = np.einsum("abij,sji->abs", M, CUBE_SYMMETRIES).max(axis=2)
+    return np.clip((traces - 1.0) / 2.0, -1.0, 1.0)
+
+
 def angle_modulo_symmetry(Ra: np.ndarray, Rb: np.ndarray) -> float:
     """[rad] smallest angle between Ra and Rb once cube symmetries are allowed."""
     return angle_between(nearest_symmetry(Ra, Rb), Rb)
