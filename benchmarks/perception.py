@@ -1,6 +1,6 @@
 """Perception benchmark: detection rate, pose errors, turntable tracking, processing time.
 
-    .venv/bin/python benchmarks/perception.py [--sim] [--frames N] [--refine subpix|apriltag|all]
+    .venv/bin/python benchmarks/perception.py [--sim] [--frames N] [--refine contour|all|...]
                                               [--team blue] [--seed 0] [--json FILE]
 
 Frames with ground truth from cameras 0.3-0.5 m from a block, tilted 0-40 degrees from

@@ -284,3 +284,108 @@ def test_turntable_blocks_are_fused_in_the_rotating_frame():
     assert _errors(d.T_base_block, truth)[0] < REST_POS_TOL
     T_pred, _ = P.predict("cube9_dynamic", 2.0)
     assert _errors(T_pred, truth)[0] < REST_POS_TOL
+
+
+def test_blocks_on_the_opponent_platform_are_refined_but_not_confirmed():
+    """A block resting on the other team's platform is pinned to its height, yet not ours."""
+    xy = (0.562, -(0.169 + 2 * ARENA.base_world_y))  # red's static platform, blue robot-local
+    T_true = _resting(xy, 0.7, 2)
+    P = Perception(ARENA, "blue")
+    for t in (0.0, 0.5):
+        (d,) = P.update(synth.frame({5: T_true}, _view((*xy, 0.225), 0.4, 20.0), t=t))
+    assert _errors(d.T_base_block, T_true)[0] < REST_POS_TOL
+    assert P.blocks() == {}
+
+
+# --- simulator frames (app.sim) ------------------------------------------------------------
+
+SIM_POS_TOL = 0.002  # [m] block centre against the simulator's ground truth
+SIM_ROT_TOL = math.radians(1.0)  # [rad] rotation modulo symmetry, ditto
+SIM_CAMERA_HEIGHT = 0.40  # [m] camera above the block tops' plane
+TRACK_HZ = 5.0  # [Hz] frames while tracking the turntable
+TRACK_S = 3.0  # [s]
+
+
+def _sim(seed: int):
+    from app.sim.robot import SimRobot
+    from app.sim.world import SimWorld
+    from settings.model import Settings, SimSettings
+
+    settings = Settings(seed=seed, sim=SimSettings(charge_compute=False))
+    world = SimWorld(settings)
+    return settings, world, SimRobot(world)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(120)
+def test_wrist_camera_frame_matches_simulator_ground_truth():
+    """From the arm's own camera over the static platform, every static block is within 2 mm."""
+    from app.sim.world import ARM_JOINTS
+    from motion import kinematics, panda
+
+    settings, world, robot = _sim(seed=2)
+    try:
+        cam = np.array([*settings.arena.static_platform_xy, 0.25 + SIM_CAMERA_HEIGHT])
+        T_tcp = np.eye(4)
+        T_tcp[:3, :3] = np.diag([1.0, -1.0, -1.0])  # top-down
+        T_tcp[:3, 3] = cam - T_tcp[:3, :3] @ robot.T_ee_camera[:3, 3]
+        q = kinematics.inverse(T_tcp, panda.Q_NEUTRAL)
+        for j, qj in zip(ARM_JOINTS, q):
+            world.p.resetJointState(robot.body, j, float(qj))
+        frame = robot.camera()
+        truth = {world.blocks[n].block: T for n, T in world.block_poses_local("blue").items()}
+        P = Perception(settings.arena, "blue")
+        found = {e.block: e for e in P.estimate(frame)}
+        assert set(range(4)) <= set(found), f"static blocks found: {sorted(found)}"
+        for b in range(4):
+            d, a = _errors(found[b].T_base_block, truth[b])
+            assert d < SIM_POS_TOL, f"cube{b}: {d * 1000:.2f} mm"
+            assert a < SIM_ROT_TOL, f"cube{b}: {math.degrees(a):.2f} deg"
+    finally:
+        world.close()
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(120)
+def test_turntable_tracking_on_simulator_frames():
+    """3 s of simulator frames of the turning table give omega within 1% and a true forecast."""
+    settings, world, robot = _sim(seed=4)
+    try:
+        a = settings.arena
+        P = Perception(a, "blue")
+        target = (0.0, -a.base_world_y + a.dynamic_radius, 0.225)  # the ring's nearest point
+        T_cam = _view(target, 0.45, 20.0, math.pi / 2)
+        T_world_base = robot.T_world_base
+        steps = int(round(1.0 / (TRACK_HZ * world.dt)))
+        for _ in range(int(TRACK_S * TRACK_HZ) + 1):
+            image = robot.renderer.render(T_world_base @ T_cam)
+            P.update(replace(robot.camera(), image=image, T_base_camera=T_cam, t=world.t))
+            world.step(steps)
+        assert P.turntable.omega == pytest.approx(a.turntable_speed, rel=OMEGA_RTOL)
+        names = P.turntable.names
+        assert names, "no turntable block was tracked"
+        t_future = world.t + 2.0
+        world.step(int(round(2.0 / world.dt)))
+        truth = world.block_poses_local("blue")
+        for name in names:
+            T_pred, sigma = P.predict(name, t_future)
+            d, _ = _errors(T_pred, truth[name])
+            assert d < PREDICT_TOL, f"{name}: {d * 1000:.2f} mm (sigma {sigma * 1000:.2f} mm)"
+    finally:
+        world.close()
+
+
+def test_belief_errors_summarise_distance_and_symmetric_angle():
+    """A 3 mm shift and a quarter turn plus 2 degrees read as 3 mm and 2 degrees."""
+    from app.perception.accuracy import belief_errors
+    from states.blackboard import Detection
+
+    T_true = _resting(STATIC_XY[0], 0.1, 0)
+    T_bel = T_true.copy()
+    T_bel[:3, :3] = rot_z(math.pi / 2 + math.radians(2.0)) @ T_true[:3, :3]
+    T_bel[0, 3] += 0.003
+    d = Detection("cube0_static", 0, "static", T_bel, 0.0, 1, 2, 0.9)
+    out = belief_errors({"cube0_static": d}, {"cube0_static": T_true, "cube1_static": T_true})
+    assert out["position_error_mm"]["median"] == pytest.approx(3.0, abs=1e-6)
+    assert out["yaw_error_deg"]["median"] == pytest.approx(2.0, abs=1e-6)
+    assert out["position_error_mm"]["n"] == 1

@@ -105,15 +105,6 @@ def snap_upright(R: np.ndarray) -> np.ndarray:
     return Rfix @ R
 
 
-def yaw_of(R: np.ndarray) -> float:
-    """[rad] yaw of an upright rotation modulo the cube's quarter turns, in [-pi/4, pi/4)."""
-    i, sign, _ = up_axis(R)
-    j = (i + 1) % 3  # any horizontal block axis
-    v = R[:, j]
-    a = math.atan2(v[1], v[0])
-    return (a + math.pi / 4) % (math.pi / 2) - math.pi / 4
-
-
 def canonical_rotation(R: np.ndarray) -> np.ndarray:
     """The one representative of R's 24 symmetric twins: z most up, x nearest base +x."""
     cands = R @ CUBE_SYMMETRIES
