@@ -25,6 +25,9 @@ TOWER_X = 0.562  # [m] tower centre, base x
 TOWER_ABS_Y = 0.13  # [m] |y| of the tower centre (goal platform centre is at |y| 0.169)
 HOVER_HEIGHT = 0.15  # [m] hover pose above the dynamic waiting pose
 WAIT_ANGLE = 0.0  # [rad] waiting point on the ring, from the point nearest the base (+ CCW)
+# [m] the rolled fingers' lower pad sits sin(roll) * half-opening below the TCP: raise the TCP
+# so that it clears the spinning turntable surface (at mid-height it drags on it).
+DYNAMIC_RAISE = 0.015
 
 
 def block_yaw(T_base_block: np.ndarray) -> float:
@@ -93,10 +96,10 @@ class SeedStrategy(Strategy):
     def place(self, bb: Blackboard, kind: str) -> PlacePlan:
         a = self.settings.arena
         z = a.platform_height + bb.tower_height + self.block / 2 + self.offsets.place_clearance
-        # Dynamic blocks keep the grasp's roll, turned a quarter about z (the block stays square
-        # with the tower) so that the approach leans toward the base: the arm's natural branch.
-        yaw, roll = (-PI / 2 * self.mirror, self.roll) if kind == "dynamic" else (0.0, 0.0)
-        T_place = self.top_down((*self.tower_xy, z), yaw, roll)
+        # Dynamic blocks keep the grasp's orientation (the same roll), so they land upright.
+        # (Leaning toward the base instead is unreachable above about 0.5 m.)
+        roll = self.roll if kind == "dynamic" else 0.0
+        T_place = self.top_down((*self.tower_xy, z), 0.0, roll)
         T_pre, T_back = T_place.copy(), T_place.copy()
         T_pre[2, 3] += self.offsets.preplace_height
         T_back[2, 3] += self.offsets.preplace_height
@@ -110,7 +113,7 @@ class SeedStrategy(Strategy):
         toward_base = math.atan2(-cy, -cx) + WAIT_ANGLE
         x = cx + a.dynamic_radius * math.cos(toward_base)
         y = cy + a.dynamic_radius * math.sin(toward_base)
-        z = a.turntable_height + self.block / 2 - self.offsets.grasp_depth
+        z = a.turntable_height + self.block / 2 - self.offsets.grasp_depth + DYNAMIC_RAISE
         return self.top_down((x, y, z), 0.0, self.roll)
 
     def dynamic(self, bb: Blackboard) -> DynamicPlan | None:
