@@ -153,9 +153,9 @@ class Strategy(ABC):
         return q
 
     def top_down(self, xyz, yaw: float = 0.0, roll: float = 0.0) -> np.ndarray:
-        """TCP pose at xyz with the fingers' approach along world -z, turned by yaw about z and
-        tilted by roll about its x axis (positive roll leans the approach away from the base
-        along -mirror y, toward this team's turntable side)."""
+        """TCP pose at xyz with the fingers' approach along world -z, tilted by roll about the
+        TCP x axis, then turned by yaw about world z. With yaw 0 a positive roll leans the
+        approach toward -mirror * y, this team's turntable side."""
         c, s = math.cos(yaw), math.sin(yaw)
         Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
         cr, sr = math.cos(roll), -math.sin(roll) * self.mirror
