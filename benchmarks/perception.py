@@ -61,7 +61,8 @@ class SynthScene:
         for i in range(a.dynamic_count):
             ang = 2 * math.pi * i / 8 + rng.uniform(-a.dynamic_angle_noise, a.dynamic_angle_noise)
             r = a.dynamic_radius + rng.uniform(-a.dynamic_radius_noise, a.dynamic_radius_noise)
-            self.truth0[8 + i] = self._pose(self.centre + r * np.array([math.cos(ang), math.sin(ang)]))
+            xy = self.centre + r * np.array([math.cos(ang), math.sin(ang)])
+            self.truth0[8 + i] = self._pose(xy)
 
     def _pose(self, xy):
         return synth.resting_pose(xy, self.rng.uniform(0, 2 * math.pi), int(self.rng.integers(6)),
@@ -175,7 +176,8 @@ def poses(scene, settings, frames: int, refines: list[str], rng) -> dict:
                 e = est[blk]
                 o["found"] += 1
                 o["rejected"] += e.rejected
-                o["pos_mm"].append(1000 * float(np.linalg.norm(e.T_base_block[:3, 3] - T_true[:3, 3])))
+                d = np.linalg.norm(e.T_base_block[:3, 3] - T_true[:3, 3])
+                o["pos_mm"].append(1000 * float(d))
                 o["yaw_deg"].append(math.degrees(angle_modulo_symmetry(e.T_base_block[:3, :3],
                                                                        T_true[:3, :3])))
     res = {}
@@ -211,8 +213,8 @@ def turntable(scene, settings, refine: str, rng, trials: int) -> dict:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--sim", action="store_true", help="PyBullet frames (app.sim) instead of synthetic")
-    ap.add_argument("--frames", type=int, default=None, help="views (default 200 synthetic, 40 sim)")
+    ap.add_argument("--sim", action="store_true", help="PyBullet frames (app.sim), not synthetic")
+    ap.add_argument("--frames", type=int, default=None, help="views (default 200 synth, 40 sim)")
     ap.add_argument("--refine", default=DEFAULT_REFINE,
                     help="corner refinement: subpix, apriltag, contour, none or all")
     ap.add_argument("--team", default="blue", choices=("blue", "red"))

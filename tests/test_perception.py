@@ -145,7 +145,8 @@ def test_a_flipped_face_is_rejected_by_the_other_faces():
     T_cam = _view((*STATIC_XY[0], 0.225), 0.35, 35.0, 0.3)
     obs = TagDetector().detect(synth.frame({0: T_true}, T_cam))
     assert len(obs) >= 3, "this view should show three faces"
-    bad = replace(obs[0], T_camera_tag=tuple(_tilted(T, math.radians(40)) for T in obs[0].T_camera_tag))
+    flipped = tuple(_tilted(T, math.radians(40)) for T in obs[0].T_camera_tag)
+    bad = replace(obs[0], T_camera_tag=flipped)
     T, kept, rejected = consensus([bad, *obs[1:]], ARENA.block_size)
     assert rejected == 1 and bad not in kept
     assert _errors(T, T_true)[1] < TAG_ROT_TOL

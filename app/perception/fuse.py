@@ -1,4 +1,4 @@
-"""Fusion: the faces of a block in one frame (`estimate_block`), a block across frames (`BlockTrack`).
+"""Fusion: a block's faces in one frame (`estimate_block`), a block across frames (`BlockTrack`).
 
 In one frame every tag offers two IPPE hypotheses of the block pose. The hypothesis agreed on
 by most tags (modulo the cube's symmetries; a resting block, most upright, breaks ties) is the

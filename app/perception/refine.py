@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 
 from app.perception.detect import T_tag_block, TagObservation, tag_corners
-from app.perception.rotations import rot_z, snap_upright, up_axis
+from app.perception.rotations import rot_z, snap_upright
 from app.tags import T_block_tag
 
 GN_ITERATIONS = 8  # [iterations] at most
@@ -157,10 +157,3 @@ def refine_free(T_init: np.ndarray, obs: list[TagObservation], tag_size: float,
     T = obs[0].T_base_camera @ T_c
     res = uv - project(K, T_camera_base, X @ T[:3, :3].T + T[:3, 3])
     return T, float(np.sqrt(np.mean(np.sum(res**2, axis=1))))
-
-
-def is_top_face(o: TagObservation, T_base_block: np.ndarray, max_tilt: float) -> bool:
-    """True if the observed face is the block's up face in T_base_block (within max_tilt)."""
-    i, sign, tilt = up_axis(T_base_block[:3, :3])
-    n = T_base_block[:3, :3] @ T_block_tag(o.face)[:3, 2]
-    return tilt <= max_tilt and n[2] >= math.cos(max_tilt)

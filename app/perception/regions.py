@@ -56,7 +56,8 @@ class Regions:
         # but they are not ours to act on. Their y, robot-local: -m (y_blue + 2 base_world_y).
         far = lambda y: -m * (y + 2 * arena.base_world_y)  # noqa: E731
         self.opponent = (
-            Region("opponent_static", (arena.static_platform_xy[0], far(arena.static_platform_xy[1])),
+            Region("opponent_static",
+                   (arena.static_platform_xy[0], far(arena.static_platform_xy[1])),
                    arena.platform_size / 2, False, arena.platform_height, 1),
             Region("opponent_goal", (arena.goal_platform_xy[0], far(arena.goal_platform_xy[1])),
                    arena.platform_size / 2, False, arena.platform_height, MAX_STACK),
