@@ -87,33 +87,58 @@ def _load(args: argparse.Namespace) -> Settings:
 
 
 def run_match(settings: Settings, report_path: Path | None) -> int:
-    """Play one match; write the run report to `report_path` (atomically) when given."""
-    # wiring: from app.match import run_match as impl; return impl(settings, report_path)
-    return _not_built(
-        "the match",
-        f"settings valid: team {settings.team}, seed {settings.seed}, backend {settings.backend}",
-    )
+    """Play one match; write the run report to `report_path` (atomically) when given.
+
+    Exit 0 when the match ran to its end, whatever the score."""
+    if settings.backend == "franka":
+        print("error: the franka backend plays on the lab's ROS machine; a match there is "
+              "started with the course's launch files and `--backend franka` is not wired to "
+              "the match loop yet", file=sys.stderr)
+        return EXIT_USAGE
+    from app.match import MatchProgress, play, summary_line
+
+    report = play(settings, MatchProgress(settings.match.duration_s))
+    if report_path is not None:
+        write_json_atomic(report_path, report)
+    print(summary_line(report))
+    return 0
 
 
 def run_diagram(fmt: str, out: Path | None) -> int:
     """Export the state diagram as `fmt` to `out` (stdout when None)."""
-    # wiring: from states.diagram import run_diagram as impl; return impl(fmt, out)
-    return _not_built("the state diagram export", f"format {fmt}")
+    from states.diagram import DiagramError, export
+
+    try:
+        data = export(fmt)
+    except DiagramError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    if out is None:
+        if isinstance(data, bytes):
+            if sys.stdout.isatty():
+                print(f"error: {fmt} is binary: give --out FILE", file=sys.stderr)
+                return EXIT_USAGE
+            sys.stdout.buffer.write(data)
+        else:
+            sys.stdout.write(data if data.endswith("\n") else data + "\n")
+        return 0
+    tmp = out.with_name(f".{out.name}.tmp")
+    if isinstance(data, bytes):
+        tmp.write_bytes(data)
+    else:
+        tmp.write_text(data, encoding="utf-8")
+    os.replace(tmp, out)
+    return 0
 
 
 def run_eval(settings: Settings, seeds: range, workers: int, out: Path) -> int:
     """Play one match per seed in `workers` processes; write the eval JSON to `out`."""
-    # wiring: from app.eval import run_eval as impl; return impl(settings, seeds, workers, out)
-    return _not_built(
-        "eval",
-        f"settings valid: team {settings.team}, seeds {seeds.start}:{seeds.stop}, "
-        f"workers {workers}",
-    )
+    from app import eval as evaluation
 
-
-def _not_built(what: str, details: str) -> int:
-    print(f"{what} is not built yet ({details})", file=sys.stderr)
-    return EXIT_USAGE
+    result = evaluation.run(settings, seeds, workers)
+    write_json_atomic(out, result)
+    print(evaluation.table(result))
+    return 0
 
 
 # --- output files ---------------------------------------------------------------------------
