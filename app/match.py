@@ -7,16 +7,15 @@ the state machine sees camera frames through perception and nothing else.
 
 from __future__ import annotations
 
-import math
 import sys
 import time
 from typing import Any, Callable, TextIO
 
 import numpy as np
 
+from app.perception import accuracy
 from app.robot import CameraFrame
 from app.safety import SafeRobot
-from motion.grasp import block_yaw, normalize_block_pose
 from motion.trajectory import Limits
 from settings.model import Settings
 from states.blackboard import Detection
@@ -26,50 +25,34 @@ class AuditedPerception:
     """Perception that also measures, per frame, how far its beliefs are from ground truth.
 
     Only the blocks whose belief this frame refreshed are compared (a dynamic block's older
-    belief is about an older time). Errors: centre distance [mm]; yaw about z of the canonical
-    (z-up) frames, modulo the cube's 90-degree symmetry [deg].
+    belief is about an older time); errors as `app.perception.accuracy.pose_errors`.
     """
 
     def __init__(self, perception, truth: Callable[[], dict[str, np.ndarray]]):
         self.perception = perception
         self._truth = truth
         self.position_mm: list[float] = []
-        self.yaw_deg: list[float] = []
+        self.rotation_deg: list[float] = []
 
     def update(self, frame: CameraFrame) -> list[Detection]:
         raw = self.perception.update(frame)
         truth = self._truth()
         for name, d in self.perception.blocks(frame.t).items():
-            if d.t != frame.t or name not in truth:
-                continue
-            T_true = truth[name]
-            self.position_mm.append(
-                1000.0 * float(np.linalg.norm(d.T_base_block[:3, 3] - T_true[:3, 3]))
-            )
-            dyaw = block_yaw(normalize_block_pose(d.T_base_block)) - block_yaw(
-                normalize_block_pose(T_true)
-            )
-            quarter = math.pi / 2
-            self.yaw_deg.append(math.degrees(abs((dyaw + quarter / 2) % quarter - quarter / 2)))
+            if d.t == frame.t and name in truth:
+                mm, deg = accuracy.pose_errors(d.T_base_block, truth[name])
+                self.position_mm.append(mm)
+                self.rotation_deg.append(deg)
         return raw
 
     def blocks(self, now: float | None = None) -> dict[str, Detection]:
         return self.perception.blocks(now)
 
-    def __getattr__(self, name: str):  # the tracker and the rest of Perception's API
+    def __getattr__(self, name: str):  # predict, turntable, forget: the rest of Perception
         return getattr(self.perception, name)
 
-    def stats(self) -> dict[str, dict[str, float | None]]:
-        return {"position_error_mm": _median_p95(self.position_mm),
-                "yaw_error_deg": _median_p95(self.yaw_deg),
-                "samples": len(self.position_mm)}
-
-
-def _median_p95(values: list[float]) -> dict[str, float | None]:
-    if not values:
-        return {"median": None, "p95": None}
-    v = np.asarray(values)
-    return {"median": round(float(np.median(v)), 2), "p95": round(float(np.percentile(v, 95)), 2)}
+    def stats(self) -> dict[str, dict]:
+        return {"position_error_mm": accuracy.summary(self.position_mm),
+                "yaw_error_deg": accuracy.summary(self.rotation_deg)}
 
 
 class MatchProgress:

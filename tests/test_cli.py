@@ -15,14 +15,16 @@ from app import cli
 
 ROOT = Path(__file__).resolve().parents[1]
 SUBPROCESS_TIMEOUT_S = 60.0  # [s] generous: the machine is shared
+PERCEPTION_MEDIAN_MM = 2.0  # [mm] issue 4's target for the believed block centres
 
 
-def _run(*args: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
+def _run(*args: str, env: dict[str, str] | None = None,
+         timeout: float = SUBPROCESS_TIMEOUT_S) -> subprocess.CompletedProcess:
     """`python -m app ARGS` in a clean environment (no stray APP_* variables)."""
     base = {k: v for k, v in os.environ.items() if not k.startswith("APP_")}
     return subprocess.run([sys.executable, "-m", "app", *args], cwd=ROOT,
                           env={**base, **(env or {})}, capture_output=True, text=True,
-                          timeout=SUBPROCESS_TIMEOUT_S)
+                          timeout=timeout)
 
 
 @pytest.fixture
@@ -69,12 +71,34 @@ def test_bad_value_is_one_error_line_with_exit_2():
     ]
 
 
-def test_match_not_built_yet_exits_2():
-    """Until the match lands, `--team blue` validates its settings and says it is not built."""
-    done = _run("--team", "blue")
-    assert done.returncode == 2
-    assert "match is not built yet" in done.stderr and "team blue" in done.stderr
-    assert "Traceback" not in done.stderr
+@pytest.mark.slow
+def test_a_short_match_runs_end_to_end_and_writes_its_report(tmp_path):
+    """`--team blue` plays a (static-only) match headless, exits 0 and writes the section-5 report."""
+    report = tmp_path / "run.json"
+    done = _run("--team", "blue", "--seed", "3", "--duration", "60",
+                "--set", "strategy.static_only=true", "--report", str(report), timeout=240)
+    assert done.returncode == 0, done.stderr
+    out = json.loads(report.read_text())
+    for key in ("team", "seed", "backend", "strategy", "score", "duration_s", "elapsed_s",
+                "wall_s", "blocks", "stacked", "transitions", "failures", "perception",
+                "safety", "settings"):
+        assert key in out, key
+    assert out["team"] == "blue" and out["seed"] == 3 and out["duration_s"] == 60
+    assert out["stacked"]["static"] == 4, out["failures"]
+    assert out["score"] == sum(b["points"] for b in out["blocks"])
+    assert out["safety"]["violations"] == 0, out["safety"]
+    assert out["transitions"][0]["source"] == "Idle"
+    assert out["transitions"][-1]["dest"] == "Done"
+    assert out["perception"]["position_error_mm"]["median"] < PERCEPTION_MEDIAN_MM
+    assert done.stdout.count("\n") == 1 and "score" in done.stdout
+
+
+def test_diagram_command_prints_mermaid():
+    """`diagram --format mermaid` prints the state diagram on stdout and exits 0."""
+    done = _run("diagram", "--format", "mermaid")
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.startswith("---") or "stateDiagram" in done.stdout
+    assert "DynamicWait" in done.stdout and "Recover" in done.stdout
 
 
 def test_options_before_or_after_the_command(capsys, no_app_env):

@@ -14,7 +14,7 @@ from app.perception.rotations import angle_modulo_symmetry
 from states.blackboard import Detection
 
 
-def _summary(x: list[float]) -> dict:
+def summary(x: list[float]) -> dict:
     if not x:
         return {"median": None, "p95": None, "n": 0}
     a = np.asarray(x, dtype=float)
@@ -28,9 +28,14 @@ def belief_errors(believed: dict[str, Detection], truth: dict[str, np.ndarray]) 
     """
     pos, rot = [], []
     for name, d in believed.items():
-        if name not in truth:
-            continue
-        T = truth[name]
-        pos.append(1000.0 * float(np.linalg.norm(d.T_base_block[:3, 3] - T[:3, 3])))
-        rot.append(math.degrees(angle_modulo_symmetry(d.T_base_block[:3, :3], T[:3, :3])))
-    return {"position_error_mm": _summary(pos), "yaw_error_deg": _summary(rot)}
+        if name in truth:
+            mm, deg = pose_errors(d.T_base_block, truth[name])
+            pos.append(mm)
+            rot.append(deg)
+    return {"position_error_mm": summary(pos), "yaw_error_deg": summary(rot)}
+
+
+def pose_errors(T_believed: np.ndarray, T_true: np.ndarray) -> tuple[float, float]:
+    """(centre distance [mm], rotation angle modulo the cube's symmetries [deg])."""
+    mm = 1000.0 * float(np.linalg.norm(T_believed[:3, 3] - T_true[:3, 3]))
+    return mm, math.degrees(angle_modulo_symmetry(T_believed[:3, :3], T_true[:3, :3]))

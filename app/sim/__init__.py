@@ -1,6 +1,11 @@
 """The PyBullet backend: the arena of DESIGN section 1, our Panda behind `app.robot.Robot`,
 the wrist camera, the safety monitor and the referee."""
 
+from app.sim.quiet import c_output_silenced
+
+with c_output_silenced((1, 2)):  # the first import of pybullet prints its build time
+    import pybullet  # noqa: F401
+
 from app.sim.referee import Score, ScoredBlock, score
 from app.sim.robot import SimRobot
 from app.sim.world import SimWorld

@@ -18,6 +18,7 @@ from pybullet_utils.bullet_client import BulletClient
 
 from app.robot import BackendError
 from app.sim import assets, camera, layout
+from app.sim.quiet import c_output_silenced
 from motion import kinematics, panda
 from settings.model import Settings
 
@@ -65,7 +66,8 @@ class SimWorld:
         self.dt = 1.0 / settings.sim.physics_hz  # [s]
         self.steps = 0
         self.gui = settings.sim.gui
-        self.p = BulletClient(connection_mode=pb.GUI if self.gui else pb.DIRECT)
+        with c_output_silenced():
+            self.p = BulletClient(connection_mode=pb.GUI if self.gui else pb.DIRECT)
         self._wall0 = _time.perf_counter()
         p = self.p
         self.egl_plugin = camera.load_egl(p, settings.sim.renderer)  # before any body
