@@ -90,14 +90,13 @@ def run_match(settings: Settings, report_path: Path | None) -> int:
     """Play one match; write the run report to `report_path` (atomically) when given.
 
     Exit 0 when the match ran to its end, whatever the score."""
-    if settings.backend == "franka":
-        print("error: the franka backend plays on the lab's ROS machine; a match there is "
-              "started with the course's launch files and `--backend franka` is not wired to "
-              "the match loop yet", file=sys.stderr)
-        return EXIT_USAGE
     from app.match import MatchProgress, play, summary_line
+    from app.robot import BackendError
 
-    report = play(settings, MatchProgress(settings.match.duration_s))
+    try:
+        report = play(settings, MatchProgress(settings.match.duration_s))
+    except BackendError as exc:
+        return _fail(f"backend {settings.backend}: {exc}")
     if report_path is not None:
         write_json_atomic(report_path, report)
     print(summary_line(report))

@@ -84,8 +84,38 @@ class MatchProgress:
             self.stream.write("\n")
 
 
+def _limits(settings: Settings) -> Limits:
+    r = settings.robot
+    return Limits.scaled(r.velocity_scale, r.acceleration_scale, r.jerk_scale)
+
+
+def _report(settings: Settings, result, wall0: float, elapsed: float, **extra) -> dict[str, Any]:
+    """The run report of DESIGN section 5 (score fields come from the backend's referee)."""
+    return {
+        "team": settings.team,
+        "seed": settings.seed,
+        "backend": settings.backend,
+        "strategy": settings.strategy.name,
+        **extra,
+        "duration_s": settings.match.duration_s,
+        "elapsed_s": round(elapsed, 2),
+        "wall_s": round(time.perf_counter() - wall0, 2),
+        "believed_stacked": result.stacked,
+        "final_state": result.final_state,
+        "transitions": result.transitions,
+        "failures": result.failures,
+        "settings": settings.model_dump(mode="json"),
+    }
+
+
 def play(settings: Settings, progress: MatchProgress | None = None) -> dict[str, Any]:
-    """Build the arena, play one match, score it; returns the run report (DESIGN section 5)."""
+    """Play one match on the chosen backend; returns the run report (DESIGN section 5)."""
+    if settings.backend == "franka":
+        return _play_franka(settings, progress)
+    return _play_pybullet(settings, progress)
+
+
+def _play_pybullet(settings: Settings, progress: MatchProgress | None) -> dict[str, Any]:
     from app.perception import Perception
     from app.sim import SimRobot, SimWorld, score
     from states.controller import run_match
@@ -95,9 +125,8 @@ def play(settings: Settings, progress: MatchProgress | None = None) -> dict[str,
     strategy = get_strategy(settings.strategy.name)(settings)
     with SimWorld(settings) as world:
         sim = SimRobot(world)
-        limits = Limits.scaled(settings.robot.velocity_scale, settings.robot.acceleration_scale,
-                               settings.robot.jerk_scale)
-        robot = SafeRobot(sim, limits, settings.safety.floor_z, settings.safety.joint_margin)
+        robot = SafeRobot(sim, _limits(settings), settings.safety.floor_z,
+                          settings.safety.joint_margin)
         perception = AuditedPerception(
             Perception(settings.arena, settings.team),
             lambda: world.block_poses_local(settings.team),
@@ -107,32 +136,45 @@ def play(settings: Settings, progress: MatchProgress | None = None) -> dict[str,
         elapsed = sim.time()
         final = score(world, settings.team)
         safety = sim.safety_report()
-        safety["refused"] = len(robot.refused)
-        safety["violations"] = int(safety.get("violations", 0)) + len(robot.refused)
         charged = sim.charged_s
     if progress is not None:
         progress.close()
-    stacked = final.stacked
-    return {
-        "team": settings.team,
-        "seed": settings.seed,
-        "backend": settings.backend,
-        "strategy": settings.strategy.name,
-        "score": final.total,
-        "duration_s": settings.match.duration_s,
-        "elapsed_s": round(elapsed, 2),
-        "wall_s": round(time.perf_counter() - wall0, 2),
-        "charged_compute_s": round(charged, 2),
-        "blocks": [vars(b) for b in final.blocks],
-        "stacked": stacked,
-        "believed_stacked": result.stacked,
-        "final_state": result.final_state,
-        "transitions": result.transitions,
-        "failures": result.failures,
-        "perception": perception.stats(),
-        "safety": safety,
-        "settings": settings.model_dump(mode="json"),
-    }
+    safety["refused"] = len(robot.refused)
+    safety["violations"] = int(safety.get("violations", 0)) + len(robot.refused)
+    return _report(
+        settings, result, wall0, elapsed,
+        score=final.total,
+        blocks=[vars(b) for b in final.blocks],
+        stacked=final.stacked,
+        perception=perception.stats(),
+        safety=safety,
+        charged_compute_s=round(charged, 2),
+    )
+
+
+def _play_franka(settings: Settings, progress: MatchProgress | None) -> dict[str, Any]:
+    """On the lab's Panda: no referee and no ground truth, so score and perception errors are
+    null; what the robot believes it stacked is in `believed_stacked`."""
+    from app import franka
+    from app.perception import Perception
+    from states.controller import run_match
+    from states.strategies import get_strategy
+
+    wall0 = time.perf_counter()
+    strategy = get_strategy(settings.strategy.name)(settings)
+    o = settings.offsets
+    hw = franka.connect(settings.team, settings.robot.control_hz, (o.camera_x, o.camera_y, o.camera_z))
+    robot = SafeRobot(hw, _limits(settings), settings.safety.floor_z, settings.safety.joint_margin)
+    start = hw.time()
+    result = run_match(robot, Perception(settings.arena, settings.team), settings, strategy,
+                       clock_deadline=start + settings.match.duration_s, on_transition=progress)
+    if progress is not None:
+        progress.close()
+    return _report(
+        settings, result, wall0, hw.time() - start,
+        score=None, blocks=[], stacked=result.stacked, perception=None,
+        safety={"violations": len(robot.refused), "refused": len(robot.refused)},
+    )
 
 
 def summary_line(report: dict[str, Any]) -> str:

@@ -170,3 +170,12 @@ def test_write_json_atomic_keeps_the_old_file_on_failure(tmp_path):
         cli.write_json_atomic(path, {"score": object()})
     assert json.loads(path.read_text()) == {"score": 1}
     assert [p.name for p in tmp_path.iterdir()] == ["report.json"]
+
+
+def test_franka_backend_off_the_lab_machine_is_one_clear_error():
+    """`--backend franka` without the course's ROS environment exits 2 with one line saying so."""
+    done = _run("--team", "blue", "--backend", "franka")
+    assert done.returncode == 2
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: backend franka:"), done.stderr
+    assert "rospy" in lines[0] and "Traceback" not in done.stderr
