@@ -1,10 +1,12 @@
 """Benchmark of the PyBullet backend: physics speed of the full scene and wrist-camera frames.
 
-    .venv/bin/python benchmarks/sim.py [--seconds S] [--frames N] [--json FILE]
+    .venv/bin/python benchmarks/sim.py [--seconds S] [--frames N] [--matches N] [--json FILE]
 
 Targets on a 2-core machine: physics >= 20x real time for the full scene (both Pandas,
 platforms, turntable, 16 blocks) and <= 130 ms per 800 x 448 TinyRenderer frame. EGL is
 measured where its plugin loads; otherwise the fallback (TinyRenderer) is reported.
+With --matches N it also plays N whole matches (seed strategy, vision on, compute charged) and
+reports the real-time factor: match seconds per wall second (issue 5's target: >= 4x).
 """
 
 from __future__ import annotations
@@ -74,14 +76,34 @@ def bench_camera(kind: str, frames: int) -> dict:
     }
 
 
+def bench_matches(n: int) -> dict:
+    from app.match import play
+
+    factors, walls = [], []
+    for seed in range(n):
+        r = play(Settings(seed=seed))
+        walls.append(r["wall_s"])
+        factors.append(r["elapsed_s"] / r["wall_s"])
+    return {"matches": n, "median_wall_s": float(np.median(walls)),
+            "median_real_time_factor": float(np.median(factors)),
+            "min_real_time_factor": float(np.min(factors))}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=20.0, help="[s] simulated physics time")
     ap.add_argument("--frames", type=int, default=10, help="frames per renderer")
+    ap.add_argument("--matches", type=int, default=0, help="whole matches to time (0: none)")
     ap.add_argument("--json", type=Path, help="write the figures to this file")
     args = ap.parse_args(argv)
     out = {"physics": bench_physics(args.seconds),
            "camera": [bench_camera(k, args.frames) for k in ("tiny", "egl")]}
+    if args.matches:
+        out["match"] = bench_matches(args.matches)
+        m = out["match"]
+        print(f"match: median {m['median_wall_s']:.1f} s wall per match, real-time factor "
+              f"median {m['median_real_time_factor']:.1f}x, min {m['min_real_time_factor']:.1f}x "
+              f"over {m['matches']} matches (target >= 4x)")
     ph = out["physics"]
     print(f"physics: {ph['steps_per_s']:.0f} steps/s, {ph['ms_per_step']:.3f} ms/step, "
           f"{ph['real_time_factor']:.1f}x real time (target >= 20x)")
