@@ -141,7 +141,9 @@ class ToleranceSettings(_Group):
 
 
 class StrategySettings(_Group):
-    name: Literal["seed", "tower"] = Field("seed", description="strategy that makes the choices")
+    name: Literal["seed"] = Field(
+        "seed", description="strategy that makes the choices (states/strategies registry)"
+    )
     static_only: bool = Field(False, description="skip the turntable")
     max_grasp_attempts: int = Field(
         3, ge=1, le=10, description="[attempts] per block before it is skipped"

@@ -50,12 +50,12 @@ def _main_error(capsys, *argv: str) -> str:
 
 def test_settings_json_reflects_set_team_and_env():
     """`settings --format json` is JSON showing the --set, --team and APP_* values."""
-    done = _run("settings", "--format", "json", "--team", "red", "--set", "strategy.name=tower",
+    done = _run("settings", "--format", "json", "--team", "red", "--set", "strategy.static_only=true",
                 "--set", "arena.goal_platform_xy=[0.5,-0.2]",
                 env={"APP_MATCH__DURATION_S": "120", "APP_SIM__GUI": "true"})
     assert done.returncode == 0, done.stderr
     data = json.loads(done.stdout)
-    assert data["team"] == "red" and data["strategy"]["name"] == "tower"
+    assert data["team"] == "red" and data["strategy"]["static_only"] is True
     assert data["match"]["duration_s"] == 120 and data["sim"]["gui"] is True
     assert data["arena"]["goal_platform_xy"] == [0.5, -0.2]
 

@@ -46,7 +46,7 @@ def test_defaults_are_valid_and_match_the_design():
 def test_each_source_overrides_the_previous(tmp_path):
     """Config < env < --set < CLI options: each later source wins over the one before."""
     cfg = _config(tmp_path, "seed = 1\nteam = 'red'\n[match]\nduration_s = 100\n"
-                            "[sim]\nsolver_iterations = 200\n[strategy]\nname = 'tower'\n")
+                            "[sim]\nsolver_iterations = 200\n[strategy]\nstatic_only = true\n")
     assert load_settings(cfg, env=NO_ENV).match.duration_s == 100
     env = {"APP_MATCH__DURATION_S": "110", "APP_SEED": "2"}
     s = load_settings(cfg, env=env)
@@ -57,6 +57,7 @@ def test_each_source_overrides_the_previous(tmp_path):
                       cli={"duration": 130, "seed": 3, "strategy": "seed", "team": None})
     assert (s.match.duration_s, s.seed, s.strategy.name, s.team) == (130, 3, "seed", "red")
     assert s.sim.solver_iterations == 200, "an untouched config value survives the later sources"
+    assert s.strategy.static_only is True
 
 
 def test_later_set_wins_over_earlier_set():
@@ -76,11 +77,11 @@ def test_env_nests_with_double_underscore():
 
 def test_set_parses_numbers_bools_lists_and_strings():
     """--set values parse as TOML values when they can, else as plain strings."""
-    s = load_settings(overrides=["strategy.name=tower", "sim.gui=true", "seed=7",
+    s = load_settings(overrides=["strategy.name=seed", "sim.gui=true", "seed=7",
                                  "arena.goal_platform_xy=[0.5,-0.2]", "match.duration_s=1.5e2",
                                  "strategy.params={a = 1, b = 'x'}", "strategy.params.c=hi there"],
                       env=NO_ENV)
-    assert s.strategy.name == "tower" and s.sim.gui is True and s.seed == 7
+    assert s.strategy.name == "seed" and s.sim.gui is True and s.seed == 7
     assert s.arena.goal_platform_xy == (0.5, -0.2)
     assert s.match.duration_s == 150.0
     assert s.strategy.params == {"a": 1, "b": "x", "c": "hi there"}
@@ -118,7 +119,7 @@ def test_bad_enum_lists_the_allowed_values():
     """An unknown team or strategy lists the allowed names."""
     msg = _error(cli={"team": "green"})
     assert msg.startswith("settings: team = 'green': allowed 'red', 'blue'"), msg
-    assert "strategy.name = 'best': allowed 'seed', 'tower'" in _error(cli={"strategy": "best"})
+    assert "strategy.name = 'best': allowed 'seed'" in _error(cli={"strategy": "best"})
 
 
 def test_cross_field_check_names_the_group():
@@ -195,3 +196,15 @@ def test_every_field_has_a_description():
     for group, node in {"Settings": schema, **schema["$defs"]}.items():
         for name, prop in node.get("properties", {}).items():
             assert prop.get("description"), f"{group}.{name} has no description"
+
+
+def test_every_allowed_strategy_name_is_registered():
+    """Each strategy name the settings accept builds a registered strategy (no dangling name)."""
+    from typing import get_args
+
+    from settings.model import StrategySettings
+    from states.strategies import get_strategy
+
+    for name in get_args(StrategySettings.model_fields["name"].annotation):
+        strategy = get_strategy(name)(Settings())
+        assert strategy.name == name
