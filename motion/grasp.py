@@ -225,11 +225,16 @@ def _ks(T_block: np.ndarray, family: str) -> list[int]:
     return [k for k in ranked if off(k) < math.pi / 2] or ranked[:1]
 
 
-def _solve(ik, T, seed, margin):
-    try:
-        return np.asarray(ik(T, seed, margin=margin), dtype=float)
-    except kinematics.IKError:
-        return None
+def _solve_chain(ik, poses, q_current, margin) -> list[np.ndarray] | None:
+    """IK for each pose in turn, each seeded by the previous solution; None if one fails."""
+    out, seed = [], q_current
+    for T in poses:
+        try:
+            seed = np.asarray(ik(T, seed, margin=margin), dtype=float)
+        except kinematics.IKError:
+            return None
+        out.append(seed)
+    return out
 
 
 def _offsets(offsets) -> Offsets:
@@ -241,11 +246,10 @@ def _pick_in_family(T, family, q_current, off, tilt, ik, margin) -> Grasp | None
     for k in _ks(T, family):
         T_grasp = grasp_tcp(T, k, family, off.grasp_depth, tilt)
         T_pre, T_retract = pick_poses(T_grasp, off.pregrasp_height, off.retract_height)
-        q_pre = _solve(ik, T_pre, q_current, margin)
-        q_grasp = None if q_pre is None else _solve(ik, T_grasp, q_pre, margin)
-        q_retract = None if q_grasp is None else _solve(ik, T_retract, q_grasp, margin)
-        if q_retract is None:
+        qs = _solve_chain(ik, (T_pre, T_grasp, T_retract), q_current, margin)
+        if qs is None:
             continue
+        q_pre, q_grasp, q_retract = qs
         cost = float(np.linalg.norm(q_pre - q_current))
         if best is None or cost < best[0]:
             best = (cost, Grasp(family, T_pre, T_grasp, T_retract, q_pre, q_grasp, q_retract))
@@ -311,10 +315,10 @@ def choose_place(
             grasp_depth=off.grasp_depth, clearance=off.place_clearance,
             preplace_height=off.preplace_height, tilt=tilt,
         )  # fmt: skip
-        q_pre = _solve(ik, T_pre, q_current, margin)
-        q_place = None if q_pre is None else _solve(ik, T_place, q_pre, margin)
-        if q_place is None:
+        qs = _solve_chain(ik, (T_pre, T_place), q_current, margin)
+        if qs is None:
             continue
+        q_pre, q_place = qs
         cost = float(np.linalg.norm(q_pre - q_current))
         if best is None or cost < best[0]:
             best = (cost, Place(family, n, T_block, T_pre, T_place, q_pre, q_place))
