@@ -56,28 +56,32 @@ class AuditedPerception:
 
 
 class MatchProgress:
-    """State, match time left, blocks stacked: one updating line on a terminal, a line per phase
-    change otherwise."""
+    """State, match time left, blocks stacked and score so far: one updating line on a
+    terminal, a line per phase change otherwise (never a flood)."""
 
     def __init__(self, duration_s: float, stream: TextIO | None = None):
         self.stream = stream if stream is not None else sys.stderr
         self.tty = self.stream.isatty()
         self.duration = duration_s
+        self.score_fn: Callable[[], int] | None = None  # the referee's score, where one exists
         self._phase = None
 
     def __call__(self, record: dict[str, Any], stacked: dict[str, int]) -> None:
-        left = max(0.0, self.duration - record["t"])
         state = record["dest"]
         phase = state.split("_")[0]
-        n = stacked.get("static", 0) + stacked.get("dynamic", 0)
-        line = (f"t-{left:5.1f}s  {state:<22} stacked {n} "
-                f"({stacked.get('static', 0)} static, {stacked.get('dynamic', 0)} dynamic)")
-        if self.tty:
-            self.stream.write("\r" + line.ljust(78))
-            self.stream.flush()
-        elif phase != self._phase:
-            self.stream.write(line + "\n")
+        if not self.tty and phase == self._phase:
+            return
         self._phase = phase
+        left = max(0.0, self.duration - record["t"])
+        n_static, n_dynamic = stacked.get("static", 0), stacked.get("dynamic", 0)
+        score = "" if self.score_fn is None else f"  score {self.score_fn()}"
+        line = (f"t-{left:5.1f}s  {state:<22} stacked {n_static + n_dynamic} "
+                f"({n_static} static, {n_dynamic} dynamic){score}")
+        if self.tty:
+            self.stream.write("\r" + line.ljust(88))
+        else:
+            self.stream.write(line + "\n")
+        self.stream.flush()
 
     def close(self) -> None:
         if self.tty:
@@ -131,6 +135,12 @@ def _play_pybullet(settings: Settings, progress: MatchProgress | None) -> dict[s
             Perception(settings.arena, settings.team),
             lambda: world.block_poses_local(settings.team),
         )
+        if progress is not None:
+            def score_so_far() -> int:
+                with sim.uncharged():
+                    return score(world, settings.team).total
+
+            progress.score_fn = score_so_far
         sim.start()  # the start signal: the controller computes nothing before this
         result = run_match(robot, perception, settings, strategy, on_transition=progress)
         elapsed = sim.time()

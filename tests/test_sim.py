@@ -29,6 +29,7 @@ SETTLE_S = 1.0  # [s] physics after a hand-built scene before scoring
 PLACE_ATOL = 0.003  # [m] placed block centre vs target (the 3 mm)
 SLIP_ATOL = 0.001  # [m] held block movement in the gripper frame while carried
 CHARGE_SLEEP_S = 0.1  # [s] controller "compute" between two backend calls
+SHORT_THINKS = 30  # [1] compute bursts of a third of a physics step each
 FINGERTIP_ATOL = 0.0015  # [m] lowest finger vertex vs motion.panda's fingertip allowance
 
 
@@ -362,3 +363,15 @@ def test_compute_time_advances_the_clock_only_when_charged():
                 assert advanced >= CHARGE_SLEEP_S - w.dt, advanced
             else:
                 assert advanced == 0.0, advanced
+            if charge:
+                # many thinks shorter than one physics step must add up, not vanish
+                t0, short = robot.time(), w.dt / 3
+                for _ in range(SHORT_THINKS):
+                    time.sleep(short)
+                    robot.time()
+                assert robot.time() - t0 >= SHORT_THINKS * short - w.dt
+                # the application's own work (display, referee) is not charged
+                t0 = robot.time()
+                with robot.uncharged():
+                    time.sleep(CHARGE_SLEEP_S)
+                assert robot.time() - t0 < CHARGE_SLEEP_S / 2

@@ -12,6 +12,7 @@ Physics and rendering inside a call are not charged.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import time as _time
 
@@ -78,12 +79,25 @@ class SimRobot:
         """The start signal: backend time 0 now, compute charging from here."""
         self._t0_steps = self.world.steps
         self._wall_mark = _time.perf_counter()
+        self._owed_s = 0.0  # [s] compute time not yet stepped (less than one physics step)
+
+    @contextlib.contextmanager
+    def uncharged(self):
+        """Wall time spent inside is the application's own (display, referee), not the
+        controller's: it is not charged to the match clock."""
+        start = _time.perf_counter()
+        try:
+            yield
+        finally:
+            self._wall_mark += _time.perf_counter() - start
 
     def _charge(self) -> None:
         if not self.charge_compute:
             return
         spent = min(_time.perf_counter() - self._wall_mark, MAX_CHARGE_S)
-        n = int(spent / self.world.dt)
+        owed = self._owed_s + spent  # fractions of a step carry over: many short thinks add up
+        n = int(owed / self.world.dt)
+        self._owed_s = owed - n * self.world.dt
         if n > 0:
             self.charged_s += n * self.world.dt
             self._step(n)
