@@ -16,13 +16,18 @@ import numpy as np
 
 from motion.kinematics import IKError
 from motion.trajectory import TrajectoryError
-from states.strategy import GraspPlan, PlacePlan
+from states.skills import LateError
+from states.strategy import DynamicPlan, GraspPlan, PlacePlan
 
 if TYPE_CHECKING:
     from states.controller import Controller
 
 PLAN_ERRORS = (IKError, TrajectoryError)
-NEAR_WAIT_POSE = 0.05  # [rad] closer than this to the waiting pose: no detour via the hover pose
+# [s] DynamicWait hands over to Approach this long before the timed descent must start
+# (Approach opens the fingers, already open, which takes a gripper command's time).
+DESCENT_SLACK_S = 1.2
+INTERCEPT_GUESS_S = 0.6  # [s] first guess of the move to a pre-grasp and of the descent
+INTERCEPT_ROUNDS = 3  # [1] rounds of settling an intercept's timing
 RECOVER_LIFT = 0.05  # [m] Recover first backs straight up this much, when it can
 MAX_HELD_RECOVERIES = 2  # [1] Recover tries to place a held block this often before setting it down
 
@@ -157,9 +162,13 @@ def approach(c: Controller) -> str:
 
 
 def descend(c: Controller) -> str:
+    g = c.cycle.grasp
     try:
-        c.skills.move_line(c.cycle.grasp.T_grasp, c.deadline, "descend")
-    except PLAN_ERRORS as err:
+        if g.t_arrive is None:
+            c.skills.move_line(g.T_grasp, c.deadline, "descend")
+        else:  # a moving block: the fingers must surround it at t_arrive
+            c.skills.move_line_at(g.T_grasp, g.t_arrive, c.deadline, "timed descent")
+    except (*PLAN_ERRORS, LateError) as err:
         return _skip(c, err)
     return "ok"
 
@@ -170,6 +179,7 @@ def close(c: Controller) -> str:
         c.bb.attempts[g.name] = c.bb.attempts.get(g.name, 0) + 1
     else:
         c.bb.dynamic_attempts += 1
+        c.bb.attempts[g.name] = c.bb.attempts.get(g.name, 0) + 1
     c.skills.close(c.deadline)
     return "ok"
 
@@ -179,8 +189,7 @@ def verify(c: Controller) -> str:
     state = sk.robot.gripper_state()
     if sk.holding(state):
         bb.holding = g.name
-        if g.kind == "static":
-            _forget(c, g.name)  # it leaves its place; the tower look finds it again
+        _forget(c, g.name)  # it leaves its place; the tower look finds it again
         return "held"
     tol = sk.tol
     _fail(
@@ -195,6 +204,8 @@ def verify(c: Controller) -> str:
         bb.rescan = True
         if bb.attempts.get(g.name, 0) >= c.settings.strategy.max_grasp_attempts:
             bb.skipped.add(g.name)
+    else:  # straight up, clear of the turntable and its blocks
+        sk.move_line(g.T_lift, c.deadline, "up from the turntable")
     return "missed"
 
 
@@ -263,7 +274,11 @@ def measure_tower(c: Controller, detections, place: PlacePlan, name: str, kind: 
 
 def retreat(c: Controller) -> str:
     place = c.cycle.place
-    c.skills.move_line(place.T_retreat, c.deadline, "retreat")
+    try:
+        c.skills.move_line(place.T_retreat, c.deadline, "retreat")
+    except PLAN_ERRORS as err:  # straight back up the way it came down, then
+        _fail(c, f"retreat unplannable, backing straight up: {type(err).__name__}: {err}")
+        c.skills.move_line(place.T_preplace, c.deadline, "retreat up")
     seen = []
     for _ in range(c.strategy.tower_frames):
         seen.extend(c.skills.look())
@@ -274,7 +289,57 @@ def retreat(c: Controller) -> str:
 
 
 # -- Dynamic ------------------------------------------------------------------------------
+def _predictor(c: Controller):
+    """(name, t) -> the turntable block's predicted pose, from perception's tracker."""
+    predict = c.skills.perception.predict
+    return lambda name, t: predict(name, t)[0]
+
+
+def _trackable(c: Controller, seen: dict, now: float) -> list[str]:
+    """The dynamic blocks seen that the turntable tracker can predict."""
+    names = []
+    for name, d in sorted(seen.items()):
+        if d.kind != "dynamic" or name in c.bb.tower_blocks:
+            continue
+        try:
+            c.skills.perception.predict(name, now)
+        except (KeyError, ValueError, AttributeError):
+            continue
+        names.append(name)
+    return names
+
+
+def _intercept(c: Controller, plan: DynamicPlan, names: list[str]):
+    """(grasp, q_pregrasp) of the earliest intercept the arm can make in time, or None.
+
+    The earliest time asked of the strategy is now + the move to the pre-grasp + the descent
+    + the hand-over slack + the plan's lead; the move and descent durations are those of the
+    last candidate (a first guess before that), so a few rounds settle it.
+    """
+    sk, st = c.skills, c.strategy
+    move_s, descent_s = INTERCEPT_GUESS_S, INTERCEPT_GUESS_S
+    for _ in range(INTERCEPT_ROUNDS):
+        now = sk.time()
+        t_earliest = now + move_s + descent_s + DESCENT_SLACK_S + plan.lead_s
+        found = st.intercept(c.bb, names, _predictor(c), t_earliest, sk.q(), sk.ik)
+        if found is None:
+            return None
+        g, q_pre = found
+        try:
+            move_s = sk.joint_duration(sk.q(), q_pre)
+            descent_s = sk.line_duration(q_pre, g.T_grasp)
+        except PLAN_ERRORS as err:
+            _fail(c, f"intercept of {g.name} unplannable: {type(err).__name__}: {err}")
+            return None
+        need = sk.time() + move_s + descent_s + DESCENT_SLACK_S + plan.lead_s / 2
+        if g.t_arrive >= need:
+            return g, q_pre
+    return None
+
+
 def dynamic_wait(c: Controller) -> str:
+    """Watch the turntable from the hover pose until a block comes within reach; go to the
+    pre-grasp above where it will be and wait there until the timed descent is due."""
     bb, st, sk = c.bb, c.strategy, c.skills
     reason = st.should_stop(bb)
     plan = None if reason else st.dynamic(bb)
@@ -283,26 +348,41 @@ def dynamic_wait(c: Controller) -> str:
         return "stop"
     try:
         q_hover = sk.ik(plan.T_hover, plan.q_seed)
-        q_wait = sk.ik(plan.grasp.T_grasp, q_hover)
-        q_lift = sk.ik(plan.grasp.T_lift, q_wait)
-        path = [sk.q(), q_hover, q_wait, q_lift] + _place_path(c, "dynamic", q_lift)[1:]
     except PLAN_ERRORS as err:
-        bb.stop_reason = f"dynamic waiting pose unreachable: {type(err).__name__}: {err}"
+        bb.stop_reason = f"turntable watching pose unreachable: {type(err).__name__}: {err}"
         return "stop"
-    estimate = _estimate(c, path, grippers=3, extra_s=plan.wait_s)
-    if not _fits(c, estimate, "a dynamic cycle"):
-        return "stop"
-    if bb.dynamic_attempts >= plan.attempts:  # reset above the table and start again
+    if bb.dynamic_attempts >= plan.attempts:  # reset: every turntable block may be tried again
         bb.dynamic_attempts = 0
-        sk.open(c.deadline)
-        sk.move_joints(q_hover, c.deadline, "dynamic reset")
+        for name in [n for n in bb.attempts if n.endswith("_dynamic")]:
+            del bb.attempts[name]
     sk.open(c.deadline)
-    if np.max(np.abs(sk.q() - q_wait)) > NEAR_WAIT_POSE:
-        sk.move_joints(q_hover, c.deadline, "to the hover pose")
-        sk.move_joints(q_wait, c.deadline, "to the waiting pose")
-    sk.wait(plan.wait_s, c.deadline)
-    c.cycle = Cycle(plan.grasp, q_wait, estimate)
-    bb.target, bb.grasp, bb.cycle_estimate_s = plan.grasp.name, plan.grasp, estimate
+    sk.move_joints(q_hover, c.deadline, "to the turntable watching pose")
+    while True:
+        seen = sk.watch(plan.look_frames, plan.look_interval_s, c.deadline)
+        found = _intercept(c, plan, _trackable(c, seen, sk.time()))
+        if found is not None:
+            break
+        next_look = sk.time() + plan.wait_s + plan.look_frames * plan.look_interval_s
+        if next_look >= min(c.deadline, bb.match_end):
+            bb.stop_reason = "no dynamic block comes within reach"
+            return "stop"
+        sk.wait(plan.wait_s, c.deadline)
+    grasp, q_pre = found
+    try:
+        q_grasp = sk.ik(grasp.T_grasp, q_pre)
+        q_lift = sk.ik(grasp.T_lift, q_grasp)
+        path = [sk.q(), q_pre, q_grasp, q_lift] + _place_path(c, "dynamic", q_lift)[1:]
+    except PLAN_ERRORS as err:
+        bb.stop_reason = f"dynamic cycle unreachable: {type(err).__name__}: {err}"
+        return "stop"
+    estimate = _estimate(c, path, grippers=3, extra_s=max(0.0, grasp.t_arrive - sk.time()))
+    if not _fits(c, estimate, f"a dynamic cycle on {grasp.name}"):
+        return "stop"
+    sk.move_joints(q_pre, c.deadline, "to the pre-grasp")
+    descent_s = sk.line_duration(sk.q(), grasp.T_grasp)
+    sk.wait_until(grasp.t_arrive - descent_s - DESCENT_SLACK_S, c.deadline)
+    c.cycle = Cycle(grasp, q_pre, estimate)
+    bb.target, bb.grasp, bb.cycle_estimate_s = grasp.name, grasp, estimate
     return "ok"
 
 

@@ -31,6 +31,10 @@ class SkillError(RuntimeError):
     """An action could not be carried out on the robot (the message says why)."""
 
 
+class LateError(SkillError):
+    """A timed motion could not end in time; nothing moved."""
+
+
 class PerceptionLike(Protocol):
     """What the skills need from app.perception.Perception."""
 
@@ -85,6 +89,16 @@ class Skills:
         """[s] duration of the joint move q0 -> q1 at the match's limits."""
         return traj.plan_joint(q0, q1, self.limits, self.dt).duration
 
+    def line_duration(self, q0, T_goal: np.ndarray) -> float:
+        """[s] duration of the straight TCP line from q0 to T_goal at the match's limits."""
+        return self._plan_line(np.asarray(q0, dtype=float), T_goal).duration
+
+    def _plan_line(self, q0: np.ndarray, T_goal: np.ndarray) -> traj.Trajectory:
+        return traj.plan_line(
+            q0, T_goal, self.limits, self.dt, self.tol.line_deviation,
+            margin=self.safety.joint_margin,
+        )  # fmt: skip
+
     def gripper_duration(self) -> float:
         """[s] a full open or close of the fingers, settling included."""
         return OPEN_WIDTH / self.rs.gripper_speed + GRIPPER_SETTLE_S
@@ -112,10 +126,23 @@ class Skills:
         dp, dr = kinematics.pose_error(kinematics.forward(q0), T_goal)
         if dp < NOOP_LINE_TOL and dr < NOOP_ROT_TOL:
             return 0.0
-        trajectory = traj.plan_line(
-            q0, T_goal, self.limits, self.dt, self.tol.line_deviation,
-            margin=self.safety.joint_margin,
-        )  # fmt: skip
+        trajectory = self._plan_line(q0, T_goal)
+        self._run(trajectory, deadline, what)
+        return trajectory.duration
+
+    def move_line_at(self, T_goal: np.ndarray, t_end: float, deadline: float,
+                     what: str = "timed line", late_tol: float = 0.1) -> float:
+        """Straight TCP line from the measured pose that ends at T_goal at backend time t_end
+        [s]: planned first, started after waiting out the difference. Raises SkillError when
+        it could only end more than late_tol [s] late, or after the deadline."""
+        trajectory = self._plan_line(self.q(), T_goal)
+        start = t_end - trajectory.duration
+        now = self.time()
+        if now > start + late_tol:
+            raise LateError(f"{what} would end {now - start:.2f} s late (t_end {t_end:.2f} s)")
+        if t_end > deadline:
+            raise LateError(f"{what} would end at {t_end:.2f} s, after the deadline {deadline:.2f} s")
+        self.wait(start - now, deadline)
         self._run(trajectory, deadline, what)
         return trajectory.duration
 
@@ -150,6 +177,21 @@ class Skills:
                     raise SkillError(f"scan passed its deadline t={deadline:.2f} s")
                 self.look()
         return self.perception.blocks(self.time())
+
+    def watch(self, frames: int, interval_s: float, deadline: float) -> dict[str, Detection]:
+        """`frames` camera frames from where the arm is, interval_s [s] apart (a moving block
+        gets tracked); the confirmed blocks afterwards."""
+        for i in range(frames):
+            if self.time() >= deadline:
+                raise SkillError(f"watching passed its deadline t={deadline:.2f} s")
+            if i:
+                self.wait(interval_s, deadline)
+            self.look()
+        return self.perception.blocks(self.time())
+
+    def wait_until(self, t: float, deadline: float) -> None:
+        """Hold still until backend time t [s], but not past the deadline."""
+        self.wait(t - self.time(), deadline)
 
     def wait(self, seconds: float, deadline: float) -> None:
         """Hold still for `seconds` [s], but not past the deadline."""

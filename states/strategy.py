@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import Callable, ClassVar
 
 import numpy as np
 
@@ -29,6 +29,8 @@ class GraspPlan:
     T_grasp: np.ndarray  # (4, 4) TCP when closing
     T_lift: np.ndarray  # (4, 4) TCP after the straight retract
     q_seed: np.ndarray  # (7,) [rad] IK seed for the pre-grasp
+    # [s] backend time the descent must end at T_grasp (a moving block); None: right away
+    t_arrive: float | None = None
 
 
 @dataclass(frozen=True)
@@ -44,13 +46,19 @@ class PlacePlan:
 
 @dataclass(frozen=True)
 class DynamicPlan:
-    """Where and how to wait for a block on the turntable, and the grasp that follows."""
+    """Where to watch the turntable from and how, before `Strategy.intercept` picks a grasp."""
 
-    T_hover: np.ndarray  # (4, 4) TCP above the turntable (IK seed and reset pose)
+    T_hover: np.ndarray  # (4, 4) TCP above the turntable: the camera sees the grasp zone
     q_seed: np.ndarray  # (7,) [rad] IK seed for the hover pose
-    wait_s: float  # [s] wait with open fingers before closing
-    attempts: int  # [1] closes before resetting to the hover pose
-    grasp: GraspPlan  # the grasp at the waiting pose
+    wait_s: float  # [s] between looks while no block is coming within reach
+    attempts: int  # [1] closes before resetting (forget the tracks, look afresh)
+    look_frames: int = 3  # [frames] per look from the hover pose
+    look_interval_s: float = 0.25  # [s] between those frames
+    lead_s: float = 1.0  # [s] margin on top of the planned move and descent to an intercept
+
+
+# (name, t) -> T_base_block: a turntable block's predicted pose at backend time t [s]
+Predictor = Callable[[str, float], np.ndarray]
 
 
 # [s] default time each state may take (from entering it) before it is abandoned to Recover.
@@ -65,7 +73,7 @@ DEFAULT_BUDGET_S = {
     "Place_Lower": 6.0,
     "Place_Release": 4.0,
     "Place_Retreat": 10.0,
-    "DynamicWait": 30.0,
+    "DynamicWait": 130.0,  # one turn of the turntable (120 s) and some: a block must come
     "Recover": 20.0,
 }
 
@@ -123,6 +131,15 @@ class Strategy(ABC):
     @abstractmethod
     def dynamic(self, bb: Blackboard) -> DynamicPlan | None:
         """Where and how to wait for the next dynamic block, or None to stop."""
+
+    def intercept(
+        self, bb: Blackboard, names: list[str], predict: Predictor, t_earliest: float,
+        q_from: np.ndarray, ik: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    ) -> tuple[GraspPlan, np.ndarray] | None:
+        """The earliest grasp of a turntable block (one of `names`) whose descent ends at or
+        after t_earliest [s], with the IK of its pre-grasp: (plan with t_arrive, q_pregrasp);
+        None when no block comes within reach. `ik(T, seed)` raises on unreachable poses."""
+        return None
 
     def go_dynamic(self, bb: Blackboard) -> bool:
         """Whether to turn to the turntable once no static block is left."""

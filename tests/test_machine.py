@@ -7,6 +7,7 @@ tests/test_machine.py -k snapshot` and review the diff.
 
 from __future__ import annotations
 
+import math
 import os
 from collections import deque
 from pathlib import Path
@@ -14,18 +15,24 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from motion import kinematics
 from settings.model import Settings
 from states import diagram, machine
+from states.blackboard import Blackboard
 from states.controller import run_match
 from states.strategies import get_strategy
+from states.strategies.seed import DYNAMIC_PARAMS, SAFE
 from states.strategy import UnknownStrategyError
-from test_skills import BLOCK, FakePerception, FakeRobot, FakeWorld, block_pose
+from test_skills import BLOCK, POS_TOL, TIME_TOL, FakePerception, FakeRobot, FakeWorld, block_pose
 
 SNAPSHOT = Path(__file__).parent / "snapshots" / "machine.mmd"
 TOWER_XY_TOL = 0.002  # [m] a stacked block's centre from the tower centre
 LEVEL_TOL = 0.006  # [m] a stacked block's centre from its level's height
 STATIC_XY = (0.562, 0.169)  # [m] blue static platform centre, robot-local
 TOWER_XY = (0.562, -0.13)  # [m] seed tower centre for blue
+TURNTABLE_XY = (0.0, -0.99)  # [m] blue turntable centre, robot-local
+RING_R = 0.2413  # [m] nominal ring radius of the dynamic blocks
+AXIS_TOL = 1e-6  # [1] on cosines between axes that should be parallel or perpendicular
 
 
 def settings(duration: float = 240.0, static_only: bool = True) -> Settings:
@@ -244,24 +251,82 @@ def test_missing_block_triggers_rescan():
     assert result.stacked["static"] == 1
 
 
-def test_dynamic_block_grasped_at_waiting_pose_and_stacked():
-    """After the static blocks the seed waits on the ring, catches a passing block and stacks it
-    on top with its roll; the match then ends in Done by time."""
-    s = settings(duration=90.0, static_only=False)
+def ring_block(phi_deg: float, yaw: float = 0.0, r: float = RING_R) -> np.ndarray:
+    """A block on the blue turntable's ring, phi_deg [deg] counter-clockwise from the ring point
+    nearest the base."""
+    a = math.pi / 2 + math.radians(phi_deg)
+    return block_pose(TURNTABLE_XY[0] + r * math.cos(a), TURNTABLE_XY[1] + r * math.sin(a), yaw=yaw)
+
+
+def play_dynamic(blocks, duration=90.0, **robot_kw):
+    s = settings(duration=duration, static_only=False)
     strategy = get_strategy("seed")(s)
-    T_wait = strategy.wait_pose()
-    world = FakeWorld(
-        {"cube0_static": block_pose(*STATIC_XY), "cube8_dynamic": block_pose(*T_wait[:3, 3])}
+    world = FakeWorld(blocks, turntable_xy=TURNTABLE_XY)
+    robot = FakeRobot(world, **robot_kw)
+    result = run_match(robot, FakePerception(world), s, strategy, duration)
+    return result, world, robot
+
+
+def test_intercept_is_face_aligned_at_the_predicted_pose():
+    """The seed's intercept of an upstream block grasps it where it will be at the descent's end
+    plus the close lead, fingers across two faces, leaning away from the base, not before the
+    earliest time asked."""
+    s = settings(static_only=False)
+    strategy = get_strategy("seed")(s)
+    world = FakeWorld({"cube8_dynamic": ring_block(-70.0, yaw=0.4)}, turntable_xy=TURNTABLE_XY)
+    T0 = world.blocks["cube8_dynamic"]
+    predict = lambda name, t: world.turned(T0, t)  # noqa: E731 - exact truth as the predictor
+    t_earliest = 2.0  # [s]
+    found = strategy.intercept(Blackboard("blue", 240.0), ["cube8_dynamic"], predict,
+                               t_earliest, SAFE, kinematics.inverse)
+    assert found is not None
+    g, q_pre = found
+    assert g.t_arrive >= t_earliest and g.kind == "dynamic" and g.name == "cube8_dynamic"
+    T_block = predict("cube8_dynamic", g.t_arrive + DYNAMIC_PARAMS["dynamic_close_lead_s"])
+    np.testing.assert_allclose(g.T_grasp[:3, 3], T_block[:3, 3], atol=POS_TOL, err_msg="grasp")
+    fingers = g.T_grasp[:3, 1]
+    assert max(abs(fingers @ T_block[:3, 0]), abs(fingers @ T_block[:3, 1])) > 1 - AXIS_TOL
+    assert abs(fingers[2]) < AXIS_TOL, "fingers should close horizontally"
+    assert g.T_grasp[:2, 2] @ g.T_grasp[:2, 3] > 0, "the hand should lean back toward the base"
+    np.testing.assert_allclose(kinematics.forward(q_pre), g.T_pregrasp, atol=POS_TOL)
+
+
+def test_turning_block_intercepted_and_stacked():
+    """After the static block the seed watches the turntable, intercepts a block coming round at
+    its predicted pose by a timed descent and stacks it on top; the match ends in Done."""
+    result, world, robot = play_dynamic(
+        {"cube0_static": block_pose(*STATIC_XY), "cube8_dynamic": ring_block(-70.0, yaw=0.4)}
     )
-    robot = FakeRobot(world)
-    perception = FakePerception(world)
-    result = run_match(robot, perception, s, strategy, 90.0)
     steps = triggers(result)
     assert ("Static_Scan", "Dynamic_DynamicWait", "cleared") in steps
     assert ("Dynamic_Grasp_Verify", "Dynamic_Retract", "held") in steps
     assert result.stacked == {"static": 1, "dynamic": 1}
+    assert result.blackboard.tower_blocks == ["cube0_static", "cube8_dynamic"]
     assert on_tower(world, "cube8_dynamic", 1), world.blocks["cube8_dynamic"][:3, 3]
     assert result.final_state == "Done" and world.held is None
+    assert robot.closes == 2, "one close per block"
+
+
+def test_dynamic_miss_lifts_and_tries_again():
+    """A dynamic close on nothing is a miss back to DynamicWait; a later intercept holds one."""
+    blocks = {"cube0_static": block_pose(*STATIC_XY), "cube8_dynamic": ring_block(-40.0),
+              "cube9_dynamic": ring_block(-85.0, yaw=0.7)}
+    result, world, robot = play_dynamic(blocks, duration=120.0, misses={1})
+    steps = triggers(result)
+    assert ("Dynamic_Grasp_Verify", "Dynamic_DynamicWait", "missed") in steps
+    assert ("Dynamic_Grasp_Verify", "Dynamic_Retract", "held") in steps
+    assert any("missed" in f["reason"] and "dynamic" in f["reason"] for f in result.failures)
+    assert result.stacked["dynamic"] >= 1 and result.final_state == "Done"
+
+
+def test_no_dynamic_block_within_reach_ends_the_match():
+    """With an empty turntable the dynamic phase watches, finds nothing coming and stops in
+    time without closing the fingers."""
+    result, world, robot = play_dynamic({"cube0_static": block_pose(*STATIC_XY)}, duration=40.0)
+    assert robot.closes == 1, "only the static block should be grasped"
+    assert "no dynamic block" in result.blackboard.stop_reason
+    assert ("Dynamic_DynamicWait", "Done", "stop") in triggers(result)
+    assert robot.t <= 40.0 + TIME_TOL
 
 
 def test_transition_records_are_complete_and_in_time_order():

@@ -18,7 +18,7 @@ from motion import kinematics, panda
 from motion.trajectory import TrajectoryError
 from settings.model import Settings
 from states.blackboard import Detection
-from states.skills import SkillError, Skills
+from states.skills import LateError, SkillError, Skills
 from states.strategies.seed import SAFE
 
 BLOCK = 0.05  # [m] cube side
@@ -40,13 +40,45 @@ def block_pose(x: float, y: float, z: float = 0.225, yaw: float = 0.0) -> np.nda
     return T
 
 
-class FakeWorld:
-    """Blocks as (4, 4) poses in the base frame; surfaces at z = 0.2 (platforms, turntable)."""
+TURNTABLE_RADIUS = 0.3048  # [m]
+TURNTABLE_SPEED = 0.0523  # [rad/s] about +z
 
-    def __init__(self, blocks: dict[str, np.ndarray]):
+
+class FakeWorld:
+    """Blocks as (4, 4) poses in the base frame; surfaces at z = 0.2 (platforms, turntable).
+
+    With `turntable_xy` (its centre, base frame [m]), free dynamic blocks resting on it turn
+    about it at `omega` [rad/s] as `advance(t)` moves the world's clock.
+    """
+
+    def __init__(self, blocks: dict[str, np.ndarray], turntable_xy=None,
+                 omega: float = TURNTABLE_SPEED):
         self.blocks = {n: T.copy() for n, T in blocks.items()}
         self.held: str | None = None
         self.T_tcp_block = np.eye(4)
+        self.turntable_xy = None if turntable_xy is None else np.asarray(turntable_xy, float)
+        self.omega = omega
+        self.t = 0.0
+
+    def on_turntable(self, T: np.ndarray) -> bool:
+        if self.turntable_xy is None:
+            return False
+        return np.hypot(*(T[:2, 3] - self.turntable_xy)) < TURNTABLE_RADIUS and T[2, 3] < 0.26
+
+    def turned(self, T: np.ndarray, dt: float) -> np.ndarray:
+        """A pose on the turntable turned by its motion over dt [s]."""
+        R = np.eye(4)
+        R[:3, :3] = rot_z(self.omega * dt)
+        C = np.eye(4)
+        C[:2, 3] = self.turntable_xy
+        return C @ R @ np.linalg.inv(C) @ T
+
+    def advance(self, t: float) -> None:
+        """Move the clock to t [s]; free dynamic blocks on the turntable turn with it."""
+        dt, self.t = t - self.t, t
+        for name, T in self.blocks.items():
+            if name != self.held and self.kind(name) == "dynamic" and self.on_turntable(T):
+                self.blocks[name] = self.turned(T, dt)
 
     def kind(self, name: str) -> str:
         return "dynamic" if name.endswith("dynamic") else "static"
@@ -117,9 +149,11 @@ class FakeRobot:
             tau = max(deadline - self.t, 0.0) / k
             self.q = trajectory.at(tau)[0]
             self.t = max(self.t, deadline)
+            self.world.advance(self.t)
             self.world.follow(kinematics.forward(self.q))
             return ExecResult(False, "deadline", self.t, self.q.copy())
         self.t += duration
+        self.world.advance(self.t)
         self.q = trajectory.end.copy()
         self.world.follow(kinematics.forward(self.q))
         return ExecResult(True, "", self.t, self.q.copy())
@@ -137,6 +171,7 @@ class FakeRobot:
             self.width = BLOCK if caught else target
         took = GRIPPER_S + panda.GRIPPER_MAX_WIDTH / self.gripper_speed  # [s]
         self.t = min(self.t + took, max(deadline, self.t))
+        self.world.advance(self.t)
         return self.gripper_state()
 
     def gripper_state(self) -> GripperState:
@@ -150,6 +185,7 @@ class FakeRobot:
 
     def wait(self, seconds: float) -> None:
         self.t += max(0.0, seconds)
+        self.world.advance(self.t)
 
 
 class FakePerception:
@@ -181,6 +217,14 @@ class FakePerception:
 
     def forget(self, name: str) -> None:
         self.known.pop(name, None)
+
+    def predict(self, name: str, t: float) -> tuple[np.ndarray, float]:
+        """A turntable block's pose at time t [s], turned on from where it was last seen
+        (exact: the fake knows the turntable's motion); KeyError when never seen."""
+        d = self.known[name]
+        if not self.world.on_turntable(d.T_base_block):
+            return d.T_base_block.copy(), 0.0
+        return self.world.turned(d.T_base_block, t - d.t), 0.0
 
 
 def make_skills(world: FakeWorld, **robot_kw) -> tuple[Skills, FakeRobot, FakePerception]:
@@ -265,3 +309,44 @@ def test_wait_never_passes_deadline():
     assert robot.t == pytest.approx(2.0, abs=TIME_TOL)
     skills.wait(1.0, deadline=10.0)
     assert robot.t == pytest.approx(3.0, abs=TIME_TOL)
+
+
+def test_timed_line_ends_at_the_asked_time():
+    """move_line_at waits so that the line ends at t_end exactly, at the goal pose."""
+    skills, robot, _ = make_skills(FakeWorld({}))
+    T1 = kinematics.forward(robot.q)
+    T1[2, 3] -= 0.06
+    duration = skills.move_line_at(T1, t_end=3.0, deadline=10.0)
+    assert robot.t == pytest.approx(3.0, abs=TIME_TOL)
+    assert 0 < duration < 3.0
+    T = kinematics.forward(robot.q)
+    np.testing.assert_allclose(T[:3, 3], T1[:3, 3], atol=POS_TOL, err_msg="timed line end")
+
+
+def test_timed_line_too_late_does_not_move():
+    """A timed line that could only end late raises LateError and leaves the arm where it was."""
+    skills, robot, _ = make_skills(FakeWorld({}))
+    T1 = kinematics.forward(robot.q)
+    T1[2, 3] -= 0.06
+    with pytest.raises(LateError, match="late"):
+        skills.move_line_at(T1, t_end=0.01, deadline=10.0)
+    assert robot.executes == 0 and robot.t == 0.0
+
+
+def test_watch_spaces_its_frames():
+    """watch() takes the asked frames interval_s apart and returns perception's blocks."""
+    world = FakeWorld({"cube8_dynamic": block_pose(0.0, -0.75)}, turntable_xy=(0.0, -0.99))
+    skills, robot, perception = make_skills(world)
+    seen = skills.watch(frames=3, interval_s=0.25, deadline=10.0)
+    assert robot.frames == 3 and robot.t == pytest.approx(0.5, abs=TIME_TOL)
+    assert set(seen) == {"cube8_dynamic"}
+
+
+def test_fake_turntable_turns_dynamic_blocks_only():
+    """The fake turntable turns a dynamic block on it by omega * dt and leaves others alone."""
+    world = FakeWorld({"cube8_dynamic": block_pose(0.0, -0.75), "cube0_static": block_pose(0.5, 0.2)},
+                      turntable_xy=(0.0, -0.99))
+    world.advance(10.0)
+    a = math.atan2(world.blocks["cube8_dynamic"][1, 3] + 0.99, world.blocks["cube8_dynamic"][0, 3])
+    assert a == pytest.approx(math.pi / 2 + 10.0 * TURNTABLE_SPEED, abs=1e-9)
+    np.testing.assert_allclose(world.blocks["cube0_static"][:3, 3], (0.5, 0.2, 0.225), atol=1e-12)
