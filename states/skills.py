@@ -141,7 +141,8 @@ class Skills:
         if now > start + late_tol:
             raise LateError(f"{what} would end {now - start:.2f} s late (t_end {t_end:.2f} s)")
         if t_end > deadline:
-            raise LateError(f"{what} would end at {t_end:.2f} s, after the deadline {deadline:.2f} s")
+            raise LateError(f"{what} would end at {t_end:.2f} s, after the deadline "
+                            f"{deadline:.2f} s")
         self.wait(start - now, deadline)
         self._run(trajectory, deadline, what)
         return trajectory.duration

@@ -344,8 +344,8 @@ def test_watch_spaces_its_frames():
 
 def test_fake_turntable_turns_dynamic_blocks_only():
     """The fake turntable turns a dynamic block on it by omega * dt and leaves others alone."""
-    world = FakeWorld({"cube8_dynamic": block_pose(0.0, -0.75), "cube0_static": block_pose(0.5, 0.2)},
-                      turntable_xy=(0.0, -0.99))
+    blocks = {"cube8_dynamic": block_pose(0.0, -0.75), "cube0_static": block_pose(0.5, 0.2)}
+    world = FakeWorld(blocks, turntable_xy=(0.0, -0.99))
     world.advance(10.0)
     a = math.atan2(world.blocks["cube8_dynamic"][1, 3] + 0.99, world.blocks["cube8_dynamic"][0, 3])
     assert a == pytest.approx(math.pi / 2 + 10.0 * TURNTABLE_SPEED, abs=1e-9)

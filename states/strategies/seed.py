@@ -3,9 +3,18 @@
 Static: scan from one pose per team, take the nearest block not yet tried, top-down (gripper
 along world -z) 5 cm above it, straight down to its mid-height, close, check the fingers;
 retract 10 cm. Place: on the goal platform at x = 0.562, |y| = 0.13 (toward the robot's
-centre line), at the measured tower height. Dynamic (after the static blocks): a fixed pose on
-the ring of blocks beside the turntable, gripper rolled 25 degrees, IK seeded from a hover pose
-above it; open, wait, close, check; after a few misses back to the hover pose and again.
+centre line), at the measured tower height.
+
+Dynamic (after the static blocks), the seed's shape timed by vision instead of blind: watch
+the turntable from above the ring point nearest the base, pick the block that will next pass
+through reach, predict its pose at an intercept time, wait at a pre-grasp above that pose and
+descend straight so that the open fingers surround it then; close at once, check the fingers;
+after a few misses start afresh. The grasp holds two parallel faces with the hand leaning
+back toward the base by `strategy.dynamic_roll_deg` (pitched about the finger axis, fingers
+horizontal; 0 is top-down): 25 degrees reaches about +/-45 degrees of ring around the nearest
+point, top-down only +/-15. Dynamic blocks are placed leaning the same way (so they land
+upright), and the tower is looked at from along the lean. Tunables: DYNAMIC_PARAMS, each
+overridable in `strategy.params`.
 """
 
 from __future__ import annotations
