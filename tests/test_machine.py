@@ -319,6 +319,18 @@ def test_dynamic_miss_lifts_and_tries_again():
     assert result.stacked["dynamic"] >= 1 and result.final_state == "Done"
 
 
+def test_no_dynamic_cycle_starts_without_time_to_finish():
+    """When a dynamic block comes but its cycle cannot end before the match does, DynamicWait
+    stops the match instead of grasping it."""
+    blocks = {"cube0_static": block_pose(*STATIC_XY), "cube8_dynamic": ring_block(-70.0)}
+    ref, _, _ = play_dynamic(blocks)
+    t_wait = next(r["t"] for r in ref.transitions if r["dest"] == "Dynamic_DynamicWait")
+    result, world, robot = play_dynamic(blocks, duration=t_wait + 8.0)
+    assert robot.closes == 1, "only the static block should be grasped"
+    assert "no time for a dynamic cycle" in result.blackboard.stop_reason
+    assert result.stacked == {"static": 1, "dynamic": 0} and world.held is None
+
+
 def test_no_dynamic_block_within_reach_ends_the_match():
     """With an empty turntable the dynamic phase watches, finds nothing coming and stops in
     time without closing the fingers."""
