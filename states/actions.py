@@ -29,6 +29,7 @@ DESCENT_SLACK_S = 1.2
 INTERCEPT_GUESS_S = 0.6  # [s] first guess of the move to a pre-grasp and of the descent
 INTERCEPT_ROUNDS = 3  # [1] rounds of settling an intercept's timing
 RECOVER_LIFT = 0.05  # [m] Recover first backs straight up this much, when it can
+LOOK_AGAIN_RAISES = (0.05, 0.10)  # [m] higher looks when the block just placed is not seen
 MAX_HELD_RECOVERIES = 2  # [1] Recover tries to place a held block this often before setting it down
 
 
@@ -250,14 +251,27 @@ def release(c: Controller) -> str:
     return "ok"
 
 
+def _tower_tops(c: Controller, detections, place: PlacePlan) -> list[float]:
+    """[m] centre heights of the detected blocks standing on the tower's footprint."""
+    size = c.settings.arena.block_size
+    tx, ty = place.tower_xy
+    return [d.T_base_block[2, 3] for d in detections
+            if math.hypot(d.T_base_block[0, 3] - tx, d.T_base_block[1, 3] - ty) < size]
+
+
+def _new_top_seen(c: Controller, detections, place: PlacePlan) -> bool:
+    """Whether this look shows a block where the one just placed should be (or higher)."""
+    arena = c.settings.arena
+    expected = arena.platform_height + c.bb.tower_height + arena.block_size / 2  # its centre
+    return any(z > expected - arena.block_size / 2 for z in _tower_tops(c, detections, place))
+
+
 def measure_tower(c: Controller, detections, place: PlacePlan, name: str, kind: str) -> None:
     """Set the tower height from this look's detections near the tower; count the block."""
     bb, arena = c.bb, c.settings.arena
     size = arena.block_size
     before = bb.tower_count(size)
-    tx, ty = place.tower_xy
-    near = [d.T_base_block[2, 3] for d in detections
-            if math.hypot(d.T_base_block[0, 3] - tx, d.T_base_block[1, 3] - ty) < size]  # fmt: skip
+    near = _tower_tops(c, detections, place)
     if near:
         bb.tower_height = max(0.0, max(near) + size / 2 - arena.platform_height)
         bb.tower_measured = True
@@ -281,6 +295,16 @@ def retreat(c: Controller) -> str:
         c.skills.move_line(place.T_preplace, c.deadline, "retreat up")
     seen = []
     for _ in range(c.strategy.tower_frames):
+        seen.extend(c.skills.look())
+    for raise_z in LOOK_AGAIN_RAISES:  # a scene that stands still renders the same: move first
+        if _new_top_seen(c, seen, place):
+            break
+        T_up = place.T_retreat.copy()
+        T_up[2, 3] += raise_z
+        try:
+            c.skills.move_line(T_up, c.deadline, "look at the tower again, higher")
+        except PLAN_ERRORS:
+            break
         seen.extend(c.skills.look())
     name, kind = c.placed or (c.cycle.grasp.name, c.cycle.grasp.kind)
     measure_tower(c, seen, place, name, kind)

@@ -161,6 +161,43 @@ def test_four_blocks_stacked_with_measured_heights():
     assert levels[-1] == pytest.approx(0.2 + 3.5 * BLOCK, abs=LEVEL_TOL)
 
 
+class FirstLookMissesPerception(FakePerception):
+    """Test double: the first frame that shows a block on the tower misses it (an occluded
+    tag); later frames see it."""
+
+    def __init__(self, world):
+        super().__init__(world)
+        self.missed: set[str] = set()
+
+    def update(self, frame):
+        out = []
+        for d in super().update(frame):
+            on_tower = np.hypot(d.T_base_block[0, 3] - TOWER_XY[0],
+                                d.T_base_block[1, 3] - TOWER_XY[1]) < BLOCK
+            if on_tower and d.name not in self.missed:
+                self.missed.add(d.name)
+                self.known.pop(d.name, None)
+                continue
+            out.append(d)
+        return out
+
+
+def test_tower_look_misses_the_new_block_then_looks_again_higher():
+    """When the look after a place misses the block just placed, a higher look finds it: the
+    tower height stays measured and no block is reported off the tower."""
+    grid = [(-0.06, -0.06), (0.06, -0.06), (-0.06, 0.06), (0.06, 0.06)]  # [m]
+    blocks = {f"cube{i}_static": block_pose(STATIC_XY[0] + dx, STATIC_XY[1] + dy, yaw=0.2 * i)
+              for i, (dx, dy) in enumerate(grid)}
+    s = settings()
+    world = FakeWorld(blocks)
+    perception = FirstLookMissesPerception(world)
+    result = run_match(FakeRobot(world), perception, s, get_strategy("seed")(s), 240.0)
+    assert perception.missed == set(blocks), "every block was missed once on the tower"
+    assert result.stacked["static"] == 4
+    assert result.blackboard.tower_height == pytest.approx(4 * BLOCK, abs=LEVEL_TOL)
+    assert not [f for f in result.failures if "tower" in f["reason"]], result.failures
+
+
 def test_ik_error_skips_a_block():
     """A block believed out of reach is skipped with a failure; the reachable one is stacked."""
     far, near = "cube0_static", "cube1_static"
