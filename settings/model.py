@@ -154,9 +154,6 @@ class StrategySettings(_Group):
     dynamic_roll_deg: float = Field(
         25.0, ge=0, le=60, description="[deg] gripper roll when grasping from the turntable"
     )
-    dynamic_wait_s: float = Field(
-        5.0, gt=0, le=60, description="[s] wait with open fingers for a passing block"
-    )
     params: dict[str, Any] = Field(
         default_factory=dict, description="free parameters of the chosen strategy"
     )
