@@ -57,12 +57,9 @@ DYNAMIC_PARAMS = {
 
 
 def block_yaw(T_base_block: np.ndarray) -> float:
-    """[rad] yaw of the block's horizontal faces in (-pi/4, pi/4] (a cube looks the same every
+    """[rad] yaw of the block's horizontal faces in [-pi/4, pi/4) (a cube looks the same every
     quarter turn), whichever face is up."""
-    R = T_base_block[:3, :3]
-    up = int(np.argmax(np.abs(R[2, :])))
-    side = R[:, (up + 1) % 3]  # a horizontal face normal (up to the block's tilt)
-    yaw = math.atan2(side[1], side[0])
+    yaw = grasp.block_yaw(grasp.normalize_block_pose(T_base_block))
     return (yaw + PI / 4) % (PI / 2) - PI / 4
 
 
