@@ -1,0 +1,205 @@
+"""`tower`: the seed's phases aimed at the 68,000 ceiling (4 static + 8 dynamic on one tower).
+
+Static: the seed's, onto a tower nearer the base (TOWER_PARAMS "tower_x", "tower_abs_y"),
+still well inside the goal platform. Dynamic: the seed's watch-and-intercept, with the lean
+(the hand pitched back toward the base about the finger axis) chosen per tower level: the
+lean that covers most of the turntable ring among those whose place at that level is
+reachable (pre-place, place and the look back at the tower). The level is the measured one
+when the intercept is chosen; the place uses the lean the held block was grasped with (read
+off the grasp pose), so the block lands upright whatever happened in between.
+
+The hand never touches a block: a leaning grasp brings the block's upper edge toward the
+hand's underside (at HAND_REACH behind the TCP along its z: 2 mm short of touching at 40
+degrees with the TCP at the block centre), so a leaning grasp holds the block shallower, the
+TCP short of its centre along the approach, until the edge is HAND_CLEARANCE from the hand.
+
+Tunables: TOWER_PARAMS (and the seed's DYNAMIC_PARAMS), each overridable in
+`strategy.params`.
+"""
+
+from __future__ import annotations
+
+import math
+import numpy as np
+
+from motion import grasp, kinematics
+from motion.kinematics import IKError
+from states.blackboard import Blackboard
+from states.strategies.seed import SeedStrategy
+from states.strategy import PlacePlan
+
+# [m] TCP to the lowest point of the hand's collision mesh along TCP z (the Franka hand mesh
+# reaches z = 0.066 in the hand frame; the TCP is at 0.1034)
+HAND_REACH = 0.1034 - 0.066
+HAND_CLEARANCE = 0.008  # [m] kept between a held block's upper edge and the hand
+MAX_LEVELS = 12  # [blocks] 4 static + 8 dynamic
+YAW_SAMPLES = tuple(math.radians(d) for d in (0.0, 22.5, 45.0, 67.5))  # [rad] block yaws
+TOWER_PARAMS = {
+    "tower_x": 0.52,  # [m] tower centre, base x (goal platform centre at 0.562)
+    "tower_abs_y": 0.10,  # [m] |y| of the tower centre (goal platform centre at |y| 0.169)
+    "leans_deg": (25.0, 30.0, 35.0, 40.0, 45.0),  # [deg] candidate dynamic leans
+    "preplace_heights": (0.10, 0.05),  # [m] pre-place heights to try, in order
+    "ring_samples": 24,  # [1] ring angles sampled per lean to rank its coverage
+}
+
+
+def corner_reach(lean: float, block: float) -> float:
+    """[m] how far a block held centred at a lean [rad] reaches back toward the hand along
+    the TCP z (its upper edge in the plane of the lean)."""
+    return block / 2 * (math.cos(lean) + math.sin(lean))
+
+
+def lean_depth(lean: float, block: float, depth: float = 0.0) -> float:
+    """[m] grasp depth (TCP beyond the block centre along the approach, + deeper) that keeps a
+    block held at `lean` [rad] HAND_CLEARANCE from the hand: `depth` or shallower."""
+    return min(depth, HAND_REACH - HAND_CLEARANCE - corner_reach(lean, block))
+
+
+class TowerStrategy(SeedStrategy):
+    """The seed's choices with a per-level lean, a hand-safe grasp depth and a nearer tower."""
+
+    name = "tower"
+
+    def __init__(self, settings):
+        super().__init__(settings)
+        self.tower_xy = (self._tparam("tower_x"), -self._tparam("tower_abs_y") * self.mirror)
+        self.leans = [math.radians(float(d)) for d in self._tparam("leans_deg")]
+        self.preplace_heights = [float(h) for h in self._tparam("preplace_heights")]
+        self._plans: dict[int, tuple[float, float] | None] = {}  # level -> (lean, pre-place)
+        self._coverage: dict[float, float] = {}  # lean -> ring coverage
+
+    def _tparam(self, key: str):
+        return self.settings.strategy.params.get(key, TOWER_PARAMS[key])
+
+    # -- lean and depth --------------------------------------------------------------------
+    def depth(self, lean: float) -> float:
+        """[m] grasp depth for a dynamic grasp at `lean` [rad]."""
+        return lean_depth(lean, self.block, self.offsets.grasp_depth)
+
+    def _place_poses(self, level: int, lean: float, preplace: float):
+        """(T_pre, T_place, T_back) placing a block held at `lean` [rad] on level `level`."""
+        a = self.settings.arena
+        z = a.platform_height + level * self.block + self.block / 2 + self.offsets.place_clearance
+        T_up = np.eye(4)
+        T_up[:3, 3] = (*self.tower_xy, z)
+        T_place = grasp.grasp_tcp(T_up, 0, "tilted", self.depth(lean), tilt=lean)
+        T_pre = T_place.copy()
+        T_pre[2, 3] += preplace
+        return T_pre, T_place, self._sighted(T_place)
+
+    def _place_reachable(self, level: int, lean: float, preplace: float) -> bool:
+        seed = None
+        for T in self._place_poses(level, lean, preplace):
+            try:
+                seed = kinematics.inverse(T, self.seed_for(T) if seed is None else seed,
+                                          margin=self.settings.safety.joint_margin)
+            except IKError:
+                return False
+        return True
+
+    def ring_coverage(self, lean: float) -> float:
+        """[0, 1] share of sampled ring points (angles across the grasp zone about the point
+        nearest the base, nominal radius, yaws over a quarter turn) with a reachable grasp at
+        `lean` [rad]."""
+        if lean in self._coverage:
+            return self._coverage[lean]
+        a = self.settings.arena
+        n = int(self._tparam("ring_samples"))
+        zone = math.radians(self._param("dynamic_zone_deg"))
+        cx, cy = self.turntable_xy
+        toward = math.atan2(-cy, -cx)
+        pre_h, lift_h = self._param("dynamic_pregrasp_height"), self.offsets.retract_height
+        margin = self.settings.safety.joint_margin
+        ik = lambda T, seed: kinematics.inverse(T, seed, margin=margin)  # noqa: E731
+        saved, self.roll = self.roll, lean
+        ok = total = 0
+        try:
+            for i in range(n):
+                phi = -zone + 2 * zone * (i + 0.5) / n
+                for yaw in YAW_SAMPLES:
+                    T = np.eye(4)
+                    T[:3, :3] = _rot_z(yaw + phi)
+                    T[:3, 3] = (cx + a.dynamic_radius * math.cos(toward + phi),
+                                cy + a.dynamic_radius * math.sin(toward + phi),
+                                a.turntable_height + self.block / 2)
+                    total += 1
+                    ok += self._reachable(T, pre_h, lift_h, self.seed_for(T), ik) is not None
+        finally:
+            self.roll = saved
+        self._coverage[lean] = ok / total
+        return self._coverage[lean]
+
+    def level_plan(self, level: int) -> tuple[float, float] | None:
+        """(lean [rad], pre-place height [m]) for a dynamic block on level `level`: of the
+        leans whose place there is reachable, the one covering most of the ring; None when
+        none is."""
+        if level not in self._plans:
+            best = None
+            for lean in self.leans:
+                h = next((h for h in self.preplace_heights
+                          if self._place_reachable(level, lean, h)), None)
+                if h is None:
+                    continue
+                score = self.ring_coverage(lean)
+                if best is None or score > best[0] + 1e-9:
+                    best = (score, lean, h)
+            self._plans[level] = None if best is None else (best[1], best[2])
+        return self._plans[level]
+
+    def _held_lean(self, bb: Blackboard) -> float:
+        """[rad] the lean of the grasp the held block was taken with (0 for top-down)."""
+        g = bb.grasp
+        if g is None:
+            return self.roll
+        return math.acos(max(-1.0, min(1.0, -float(g.T_grasp[2, 2]))))
+
+    # -- the seed's hooks ------------------------------------------------------------------
+    def _family(self) -> str:
+        return "tilted"
+
+    def _dynamic_grasps(self, T_block: np.ndarray) -> list[np.ndarray]:
+        """Face-aligned grasps at the current lean (self.roll), held at its hand-safe depth."""
+        T = grasp.normalize_block_pose(T_block)
+        out = []
+        for k in range(4):
+            T_grasp = grasp.grasp_tcp(T, k, "tilted", self.depth(self.roll), tilt=self.roll)
+            if float(T_grasp[:2, 2] @ T[:2, 3]) > 0.0:  # TCP z leans away from the base
+                out.append(T_grasp)
+        return out
+
+    def dynamic(self, bb: Blackboard):
+        if self.level_plan(bb.tower_count(self.block)) is None:
+            return None
+        return super().dynamic(bb)
+
+    def intercept(self, bb, names, predict, t_earliest, q_from, ik):
+        """The seed's intercept with the lean chosen for the level the block will go on."""
+        plan = self.level_plan(bb.tower_count(self.block))
+        if plan is None:
+            return None
+        self.roll = plan[0]
+        return super().intercept(bb, names, predict, t_earliest, q_from, ik)
+
+    def place(self, bb: Blackboard, kind: str) -> PlacePlan:
+        if kind != "dynamic":
+            return super().place(bb, kind)
+        level = bb.tower_count(self.block)
+        lean = self._held_lean(bb)
+        plan = self.level_plan(level)
+        preplace = plan[1] if plan is not None else self.preplace_heights[-1]
+        T_pre, T_place, T_back = self._place_poses(level, lean, preplace)
+        # the measured top may sit between levels: place on it, not on the level's height
+        dz = bb.tower_height - level * self.block
+        for T in (T_pre, T_place, T_back):
+            T[2, 3] += dz
+        return PlacePlan(self.tower_xy, T_pre, T_place, T_back, self.seed_for(T_pre))
+
+    def should_stop(self, bb: Blackboard) -> str:
+        if bb.tower_count(self.block) >= MAX_LEVELS:
+            return f"the tower has {MAX_LEVELS} blocks"
+        return ""
+
+
+def _rot_z(a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
