@@ -25,7 +25,7 @@ import numpy as np
 from motion import grasp, kinematics
 from motion.kinematics import IKError
 from states.blackboard import Blackboard
-from states.strategies.seed import SeedStrategy
+from states.strategies.seed import DYNAMIC_PARAMS, SeedStrategy
 from states.strategy import PlacePlan
 
 # [m] TCP to the lowest point of the hand's collision mesh along TCP z (the Franka hand mesh
@@ -33,6 +33,7 @@ from states.strategy import PlacePlan
 HAND_REACH = 0.1034 - 0.066
 HAND_CLEARANCE = 0.008  # [m] kept between a held block's upper edge and the hand
 MAX_LEVELS = 12  # [blocks] 4 static + 8 dynamic
+WATCH_STEP_DEG = 5.0  # [deg] the watching point moves toward the base point by this when out of reach
 YAW_SAMPLES = tuple(math.radians(d) for d in (0.0, 22.5, 45.0, 67.5))  # [rad] block yaws
 TOWER_PARAMS = {
     "tower_x": 0.52,  # [m] tower centre, base x (goal platform centre at 0.562)
@@ -40,6 +41,12 @@ TOWER_PARAMS = {
     "leans_deg": (25.0, 30.0, 35.0, 40.0, 45.0),  # [deg] candidate dynamic leans
     "preplace_heights": (0.10, 0.05),  # [m] pre-place heights to try, in order
     "ring_samples": 24,  # [1] ring angles sampled per lean to rank its coverage
+    "dynamic_watch_angle_deg": -30.0,  # [deg] watching point on the ring from the point
+    # nearest the base (+ counter-clockwise, downstream): upstream, to see blocks coming;
+    # nearer the base point in WATCH_STEP_DEG steps while out of reach
+    "dynamic_watch_inward": 0.10,  # [m] the seed's, further in (reaches further upstream)
+    "dynamic_commit_s": 10.0,  # [s] furthest an intercept may lie beyond the earliest time
+    # asked; a later one is not waited for (look again: an unseen block may come sooner)
 }
 
 
@@ -70,6 +77,11 @@ class TowerStrategy(SeedStrategy):
 
     def _tparam(self, key: str):
         return self.settings.strategy.params.get(key, TOWER_PARAMS[key])
+
+    def _param(self, key: str) -> float:
+        """A dynamic-phase parameter: the settings', else this strategy's, else the seed's."""
+        default = TOWER_PARAMS.get(key, DYNAMIC_PARAMS.get(key))
+        return float(self.settings.strategy.params.get(key, default))
 
     # -- lean and depth --------------------------------------------------------------------
     def depth(self, lean: float) -> float:
@@ -163,7 +175,7 @@ class TowerStrategy(SeedStrategy):
         out = []
         for k in range(4):
             T_grasp = grasp.grasp_tcp(T, k, "tilted", self.depth(self.roll), tilt=self.roll)
-            if float(T_grasp[:2, 2] @ T[:2, 3]) > 0.0:  # TCP z leans away from the base
+            if self.roll <= 0.0 or float(T_grasp[:2, 2] @ T[:2, 3]) > 0.0:  # leans away from base
                 out.append(T_grasp)
         return out
 
@@ -172,13 +184,37 @@ class TowerStrategy(SeedStrategy):
             return None
         return super().dynamic(bb)
 
+    def wait_pose(self) -> np.ndarray:
+        """TCP pose (top-down) watching the turntable: the seed's, moved upstream along the
+        ring by "dynamic_watch_angle_deg", or as far toward it as IK reaches."""
+        a = self.settings.arena
+        cx, cy = self.turntable_xy
+        r = a.dynamic_radius + self._param("dynamic_watch_inward")
+        z = a.turntable_height + self.block / 2 + self._param("dynamic_watch_height")
+        angle = self._param("dynamic_watch_angle_deg")
+        steps = int(abs(angle) // WATCH_STEP_DEG)
+        for i in range(steps + 1):
+            toward = math.atan2(-cy, -cx) + math.radians(angle * (1 - i / max(steps, 1)))
+            x, y = cx + r * math.cos(toward), cy + r * math.sin(toward)
+            T = self.top_down((x, y, z), toward + math.pi, 0.0)  # TCP x toward the centre
+            try:
+                kinematics.inverse(T, self.seed_for(T), margin=self.settings.safety.joint_margin)
+                return T
+            except IKError:
+                continue
+        return T
+
     def intercept(self, bb, names, predict, t_earliest, q_from, ik):
-        """The seed's intercept with the lean chosen for the level the block will go on."""
+        """The seed's intercept with the lean chosen for the level the block will go on; None
+        when the earliest lies more than "dynamic_commit_s" beyond t_earliest [s]."""
         plan = self.level_plan(bb.tower_count(self.block))
         if plan is None:
             return None
         self.roll = plan[0]
-        return super().intercept(bb, names, predict, t_earliest, q_from, ik)
+        found = super().intercept(bb, names, predict, t_earliest, q_from, ik)
+        if found is None or found[0].t_arrive > t_earliest + self._param("dynamic_commit_s"):
+            return None
+        return found
 
     def place(self, bb: Blackboard, kind: str) -> PlacePlan:
         if kind != "dynamic":

@@ -1,0 +1,166 @@
+"""The `tower` strategy over pure geometry and the scripted fakes of test_skills (no simulator)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from motion import grasp, kinematics
+from settings.model import Settings
+from states.blackboard import Blackboard
+from states.controller import run_match
+from states.strategies import get_strategy
+from states.strategies.tower import HAND_CLEARANCE, HAND_REACH, MAX_LEVELS, TowerStrategy
+from test_machine import RING_R, STATIC_XY, TURNTABLE_XY, ring_block
+from test_skills import BLOCK, POS_TOL, FakePerception, FakeRobot, FakeWorld, block_pose
+
+FOOTPRINT_MARGIN = 0.02  # [m] a tower block's footprint kept this far inside the goal platform
+UPRIGHT_TOL = 1e-6  # [1] |cos| of a placed block's z axis from world z
+LEVEL_TOL = 0.006  # [m] a stacked block's centre from its level's height
+TOWER_XY_TOL = 0.002  # [m] a stacked block's centre from the tower centre
+CORNERS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * BLOCK / 2
+
+
+def strategy(team: str = "blue", duration: float = 240.0) -> TowerStrategy:
+    s = Settings(team=team)
+    s.match.duration_s = duration
+    s.strategy.name = "tower"
+    return get_strategy("tower")(s)
+
+
+def blackboard_at(level: int) -> Blackboard:
+    bb = Blackboard("blue", 240.0)
+    bb.tower_height = level * BLOCK
+    return bb
+
+
+def test_tower_registered_by_name():
+    """The settings' name "tower" builds a TowerStrategy."""
+    assert isinstance(strategy(), TowerStrategy)
+
+
+@pytest.mark.parametrize("team", ["blue", "red"])
+def test_tower_stands_well_inside_the_goal_platform(team):
+    """The tower's block footprint lies inside the goal platform square with a margin."""
+    st = strategy(team)
+    a = st.settings.arena
+    gx, gy = a.goal_platform_xy[0], a.goal_platform_xy[1] * a.mirror_y(team)
+    reach = a.platform_size / 2 - BLOCK / 2 * math.sqrt(2) - FOOTPRINT_MARGIN  # any yaw
+    assert max(abs(st.tower_xy[0] - gx), abs(st.tower_xy[1] - gy)) <= reach, st.tower_xy
+
+
+@pytest.mark.parametrize("team", ["blue", "red"])
+def test_every_level_has_a_reachable_leaning_place(team):
+    """For every level 0-11 the chosen lean and pre-place reach the pre-place, the place and the
+    look back at the tower by IK, and the place puts the block's centre on that level."""
+    st = strategy(team)
+    a = st.settings.arena
+    for level in range(MAX_LEVELS):
+        plan = st.level_plan(level)
+        assert plan is not None, f"level {level}: no lean reaches the place"
+        lean, preplace = plan
+        assert lean in st.leans and preplace in st.preplace_heights
+        seed = None
+        for T in st._place_poses(level, lean, preplace):
+            seed = kinematics.inverse(T, st.seed_for(T) if seed is None else seed)
+            np.testing.assert_allclose(kinematics.forward(seed), T, atol=POS_TOL,
+                                       err_msg=f"{team} level {level}")
+        T_pre, T_place, _ = st._place_poses(level, lean, preplace)
+        T_block = T_place.copy()
+        T_block[:3, 3] -= st.depth(lean) * T_place[:3, 2]
+        z = a.platform_height + grasp.stack_height(level, 0.0) + st.offsets.place_clearance
+        assert T_block[2, 3] == pytest.approx(z, abs=POS_TOL), f"level {level}"
+
+
+@pytest.mark.parametrize("lean_deg", [0.0, 25.0, 35.0, 40.0, 45.0, 60.0])
+def test_held_block_keeps_clear_of_the_hand(lean_deg):
+    """At any lean the dynamic grasp holds the block so that no corner comes nearer the hand's
+    underside (HAND_REACH behind the TCP) than HAND_CLEARANCE."""
+    st = strategy()
+    st.roll = math.radians(lean_deg)
+    T_block = ring_block(-20.0, yaw=0.3)
+    grasps = st._dynamic_grasps(T_block)
+    assert grasps, "no leaning grasp"
+    for T_grasp in grasps:
+        corners = (np.linalg.inv(T_grasp) @ T_block @ np.c_[CORNERS, np.ones(8)].T).T
+        behind = -corners[:, 2].min()  # [m] furthest back toward the hand along TCP z
+        assert behind <= HAND_REACH - HAND_CLEARANCE + 1e-9, f"{lean_deg} deg: {behind:.4f} m"
+        fingers = T_grasp[:3, 1]
+        assert abs(fingers[2]) < 1e-9, "fingers should close horizontally"
+
+
+def test_place_sets_the_block_down_upright_with_its_grasp_lean():
+    """A block grasped at the lean chosen for its level is released upright on the tower centre
+    at that level's height, as read from the grasp pose, whatever the current lean."""
+    st = strategy()
+    level = 9
+    bb = blackboard_at(level)
+    lean, _ = st.level_plan(level)
+    st.roll = lean
+    T_block = grasp.normalize_block_pose(ring_block(-10.0, yaw=0.2))
+    T_grasp = st._dynamic_grasps(T_block)[0]
+    T_tcp_block = np.linalg.inv(T_grasp) @ T_block
+    bb.grasp = type("G", (), {"T_grasp": T_grasp})()
+    st.roll = 0.0  # the place must not depend on the strategy's current lean
+    place = st.place(bb, "dynamic")
+    T_released = place.T_place @ T_tcp_block
+    assert abs(T_released[2, 2]) > 1 - UPRIGHT_TOL, "block should land upright"
+    np.testing.assert_allclose(T_released[:2, 3], st.tower_xy, atol=POS_TOL)
+    z = st.settings.arena.platform_height + grasp.stack_height(level, 0.0)
+    assert T_released[2, 3] == pytest.approx(z + st.offsets.place_clearance, abs=POS_TOL)
+
+
+@pytest.mark.parametrize("team", ["blue", "red"])
+def test_watching_pose_is_reachable_and_upstream(team):
+    """The turntable watching pose is reachable and lies upstream of the ring point nearest the
+    base (blocks come from there)."""
+    st = strategy(team)
+    T = st.wait_pose()
+    kinematics.inverse(T, st.seed_for(T))
+    assert st._ring_angle(T[:2, 3]) < 0.0
+
+
+def test_far_intercept_is_not_waited_for():
+    """A block that reaches the grasp zone only long after the earliest time is not committed
+    to (None: look again); the same block nearer the zone is intercepted."""
+    st = strategy()
+    bb = blackboard_at(4)
+    commit = st._param("dynamic_commit_s")
+    far = ring_block(-60.0 - math.degrees(3 * commit * st.settings.arena.turntable_speed))
+    near = ring_block(-30.0)
+    world = FakeWorld({}, turntable_xy=TURNTABLE_XY)
+    for T0, expect in ((far, False), (near, True)):
+        predict = lambda name, t, T0=T0: world.turned(T0, t)  # noqa: E731 - exact truth
+        found = st.intercept(bb, ["cube8_dynamic"], predict, 1.0, st.safe_pose(),
+                             kinematics.inverse)
+        assert (found is not None) == expect, f"block at {T0[:2, 3]}"
+
+
+def test_stops_at_twelve_blocks():
+    """With 12 blocks on the tower the strategy ends the match; with 11 it goes on."""
+    st = strategy()
+    assert st.should_stop(blackboard_at(MAX_LEVELS)) != ""
+    assert st.should_stop(blackboard_at(MAX_LEVELS - 1)) == ""
+
+
+def test_fake_match_stacks_the_whole_ring():
+    """Over the fakes, one static block then eight turntable blocks (45 degrees apart, any yaw):
+    more than four dynamic blocks end up on the tower, each on its own level."""
+    rng = np.random.default_rng(5)
+    blocks = {"cube0_static": block_pose(*STATIC_XY)}
+    for i in range(8):
+        blocks[f"cube{8 + i}_dynamic"] = ring_block(
+            -45.0 * i + rng.uniform(-5, 5), yaw=rng.uniform(0, 2 * math.pi),
+            r=RING_R + rng.uniform(-0.012, 0.012))
+    st = strategy(duration=240.0)
+    world = FakeWorld(blocks, turntable_xy=TURNTABLE_XY)
+    robot = FakeRobot(world)
+    result = run_match(robot, FakePerception(world), st.settings, st, 240.0)
+    assert result.stacked["dynamic"] > 4, result.blackboard.stop_reason
+    assert world.held is None and result.final_state == "Done"
+    for level, name in enumerate(result.blackboard.tower_blocks):
+        T = world.blocks[name]
+        assert np.hypot(*(T[:2, 3] - st.tower_xy)) < TOWER_XY_TOL, name
+        assert abs(T[2, 3] - (0.2 + BLOCK / 2 + level * BLOCK)) < LEVEL_TOL, name
