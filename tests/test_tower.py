@@ -20,6 +20,7 @@ FOOTPRINT_MARGIN = 0.02  # [m] a tower block's footprint kept this far inside th
 UPRIGHT_TOL = 1e-6  # [1] |cos| of a placed block's z axis from world z
 LEVEL_TOL = 0.006  # [m] a stacked block's centre from its level's height
 TOWER_XY_TOL = 0.002  # [m] a stacked block's centre from the tower centre
+TOWER_CLEAR_XY = 0.3  # [m] the safe TCP at least this far from the tower axis
 CORNERS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * BLOCK / 2
 
 
@@ -164,3 +165,16 @@ def test_fake_match_stacks_the_whole_ring():
         T = world.blocks[name]
         assert np.hypot(*(T[:2, 3] - st.tower_xy)) < TOWER_XY_TOL, name
         assert abs(T[2, 3] - (0.2 + BLOCK / 2 + level * BLOCK)) < LEVEL_TOL, name
+
+
+def test_safe_pose_keeps_off_the_tower_once_dynamic():
+    """Once the dynamic phase has begun, the safe pose is the turntable watching pose, away from
+    the tower, and IK seeds stay those of the static phase."""
+    st = strategy()
+    T_probe = st.top_down((0.4, -0.3, 0.5))
+    seed_before = st.seed_for(T_probe)
+    assert st.dynamic(blackboard_at(4)) is not None
+    T_hand = kinematics.forward(st.safe_pose())
+    np.testing.assert_allclose(T_hand, st.wait_pose(), atol=POS_TOL)
+    assert np.hypot(*(T_hand[:2, 3] - st.tower_xy)) > TOWER_CLEAR_XY
+    np.testing.assert_allclose(st.seed_for(T_probe), seed_before, atol=0.0)

@@ -20,6 +20,7 @@ Tunables: TOWER_PARAMS (and the seed's DYNAMIC_PARAMS), each overridable in
 from __future__ import annotations
 
 import math
+
 import numpy as np
 
 from motion import grasp, kinematics
@@ -33,7 +34,7 @@ from states.strategy import PlacePlan
 HAND_REACH = 0.1034 - 0.066
 HAND_CLEARANCE = 0.008  # [m] kept between a held block's upper edge and the hand
 MAX_LEVELS = 12  # [blocks] 4 static + 8 dynamic
-WATCH_STEP_DEG = 5.0  # [deg] the watching point moves toward the base point by this when out of reach
+WATCH_STEP_DEG = 5.0  # [deg] steps of the watching point toward the base point, out of reach
 YAW_SAMPLES = tuple(math.radians(d) for d in (0.0, 22.5, 45.0, 67.5))  # [rad] block yaws
 TOWER_PARAMS = {
     "tower_x": 0.52,  # [m] tower centre, base x (goal platform centre at 0.562)
@@ -74,6 +75,7 @@ class TowerStrategy(SeedStrategy):
         self.preplace_heights = [float(h) for h in self._tparam("preplace_heights")]
         self._plans: dict[int, tuple[float, float] | None] = {}  # level -> (lean, pre-place)
         self._coverage: dict[float, float] = {}  # lean -> ring coverage
+        self._q_hover: np.ndarray | None = None  # IK of the watching pose, once dynamic
 
     def _tparam(self, key: str):
         return self.settings.strategy.params.get(key, TOWER_PARAMS[key])
@@ -179,10 +181,31 @@ class TowerStrategy(SeedStrategy):
                 out.append(T_grasp)
         return out
 
+    def safe_pose(self) -> np.ndarray:
+        """The seed's safe pose in the static phase; once dynamic, the turntable watching pose.
+        (The seed's puts the hand 0.1 m beside the tower centre at z 0.56-0.65 m, inside a
+        tower of 8 or more blocks, and the way there from the turntable crosses the tower.)"""
+        return super().safe_pose() if self._q_hover is None else self._q_hover.copy()
+
+    def seed_for(self, T_base_tcp: np.ndarray) -> np.ndarray:
+        """The seed's IK seeds, from the seed's safe pose in both phases (same IK branches)."""
+        q_hover, self._q_hover = self._q_hover, None
+        try:
+            return super().seed_for(T_base_tcp)
+        finally:
+            self._q_hover = q_hover
+
     def dynamic(self, bb: Blackboard):
         if self.level_plan(bb.tower_count(self.block)) is None:
             return None
-        return super().dynamic(bb)
+        plan = super().dynamic(bb)
+        if plan is not None and self._q_hover is None:
+            try:
+                self._q_hover = kinematics.inverse(plan.T_hover, plan.q_seed,
+                                                   margin=self.settings.safety.joint_margin)
+            except IKError:
+                pass
+        return plan
 
     def wait_pose(self) -> np.ndarray:
         """TCP pose (top-down) watching the turntable: the seed's, moved upstream along the
