@@ -178,3 +178,41 @@ def test_safe_pose_keeps_off_the_tower_once_dynamic():
     np.testing.assert_allclose(T_hand, st.wait_pose(), atol=POS_TOL)
     assert np.hypot(*(T_hand[:2, 3] - st.tower_xy)) > TOWER_CLEAR_XY
     np.testing.assert_allclose(st.seed_for(T_probe), seed_before, atol=0.0)
+
+
+TRANSIT_CLEAR = 0.04  # [m] from the tower axis: a block's half-diagonal (0.035) and 5 mm
+TRANSIT_ABOVE = 0.005  # [m] points this little above the tower top count as beside it
+HAND_POINTS = np.array([[x, y, z, 1.0] for x in (-0.0316, 0.0316) for y in (-0.1, 0.0, 0.1)
+                        for z in (-HAND_REACH, -0.13)])  # the hand's box in the TCP frame
+
+
+@pytest.mark.parametrize("team", ["blue", "red"])
+def test_transit_to_the_tower_passes_above_it(team):
+    """The joint move from a turntable lift to the pre-place of every dynamic level keeps the hand
+    and the held block out of the tower's column below its top (by TRANSIT_CLEAR)."""
+    from motion import trajectory as traj
+
+    st = strategy(team)
+    limits = traj.Limits.scaled(1.0, 0.5, 0.1)  # the default robot settings
+    mirror = st.mirror
+    for level in range(4, MAX_LEVELS):
+        bb = blackboard_at(level)
+        st.roll = st.level_plan(level)[0]
+        top = st.settings.arena.platform_height + level * BLOCK
+        for phi in (-40.0, 0.0, 40.0):
+            T_block = ring_block(phi, yaw=0.3)
+            T_block[1, 3] *= mirror
+            T_block = grasp.normalize_block_pose(T_block)
+            T_pre, T_grasp, T_lift, q_pre = st._reachable(
+                T_block, 0.06, st.offsets.retract_height, st.seed_for(T_block), kinematics.inverse)
+            q_lift = kinematics.inverse(T_lift, kinematics.inverse(T_grasp, q_pre))
+            bb.grasp = type("G", (), {"T_grasp": T_grasp})()
+            place = st.place(bb, "dynamic")
+            q_end = kinematics.inverse(place.T_preplace, place.q_seed)
+            T_tcp_block = np.linalg.inv(T_grasp) @ T_block
+            points = np.vstack([HAND_POINTS, (T_tcp_block @ np.c_[CORNERS, np.ones(8)].T).T])
+            for q in traj.plan_joint(q_lift, q_end, limits, 1 / 60).q:
+                p = (kinematics.forward(q) @ points.T).T
+                low = p[:, 2] < top + TRANSIT_ABOVE
+                d = np.hypot(p[low, 0] - st.tower_xy[0], p[low, 1] - st.tower_xy[1])
+                assert d.size == 0 or d.min() > TRANSIT_CLEAR, f"{team} level {level} phi {phi}"

@@ -145,7 +145,8 @@ class TowerStrategy(SeedStrategy):
 
     def level_plan(self, level: int) -> tuple[float, float] | None:
         """(lean [rad], pre-place height [m]) for a dynamic block on level `level`: of the
-        leans whose place there is reachable, the one covering most of the ring; None when
+        leans whose place there is reachable, the one covering most of the ring, then the one
+        with the higher pre-place (the transit to it stays higher above the tower); None when
         none is."""
         if level not in self._plans:
             best = None
@@ -154,8 +155,8 @@ class TowerStrategy(SeedStrategy):
                           if self._place_reachable(level, lean, h)), None)
                 if h is None:
                     continue
-                score = self.ring_coverage(lean)
-                if best is None or score > best[0] + 1e-9:
+                score = (round(self.ring_coverage(lean), 6), h)  # then the higher pre-place
+                if best is None or score > best[0]:
                     best = (score, lean, h)
             self._plans[level] = None if best is None else (best[1], best[2])
         return self._plans[level]
