@@ -103,8 +103,9 @@ def test_place_sets_the_block_down_upright_with_its_grasp_lean():
     T_block = grasp.normalize_block_pose(ring_block(-10.0, yaw=0.2))
     T_grasp = st._dynamic_grasps(T_block)[0]
     T_tcp_block = np.linalg.inv(T_grasp) @ T_block
-    bb.grasp = type("G", (), {"T_grasp": T_grasp})()
-    st.roll = 0.0  # the place must not depend on the strategy's current lean
+    bb.grasp = type("G", (), {"T_grasp": T_grasp, "name": "cube9_dynamic"})()
+    bb.holding = "cube9_dynamic"
+    st.roll = 0.0  # holding, the place must not depend on the strategy's current lean
     place = st.place(bb, "dynamic")
     T_released = place.T_place @ T_tcp_block
     assert abs(T_released[2, 2]) > 1 - UPRIGHT_TOL, "block should land upright"
@@ -206,8 +207,7 @@ def test_transit_to_the_tower_passes_above_it(team):
             T_pre, T_grasp, T_lift, q_pre = st._reachable(
                 T_block, 0.06, st.offsets.retract_height, st.seed_for(T_block), kinematics.inverse)
             q_lift = kinematics.inverse(T_lift, kinematics.inverse(T_grasp, q_pre))
-            bb.grasp = type("G", (), {"T_grasp": T_grasp})()
-            place = st.place(bb, "dynamic")
+            place = st.place(bb, "dynamic")  # as DynamicWait plans it: nothing held yet
             q_end = kinematics.inverse(place.T_preplace, place.q_seed)
             T_tcp_block = np.linalg.inv(T_grasp) @ T_block
             points = np.vstack([HAND_POINTS, (T_tcp_block @ np.c_[CORNERS, np.ones(8)].T).T])

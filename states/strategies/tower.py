@@ -1,7 +1,8 @@
 """`tower`: the seed's phases aimed at the 68,000 ceiling (4 static + 8 dynamic on one tower).
 
 Static: the seed's, onto a tower nearer the base (TOWER_PARAMS "tower_x", "tower_abs_y"),
-still well inside the goal platform. Dynamic: the seed's watch-and-intercept, with the lean
+still well inside the goal platform, where the transit from the turntable to every level's
+pre-place passes above the tower for both teams. Dynamic: the seed's watch-and-intercept, with the lean
 (the hand pitched back toward the base about the finger axis) chosen per tower level: the
 lean that covers most of the turntable ring among those whose place at that level is
 reachable (pre-place, place and the look back at the tower). The level is the measured one
@@ -33,14 +34,15 @@ from states.strategy import PlacePlan
 # reaches z = 0.066 in the hand frame; the TCP is at 0.1034)
 HAND_REACH = 0.1034 - 0.066
 HAND_CLEARANCE = 0.008  # [m] kept between a held block's upper edge and the hand
+PLACE_SLACK = 0.01  # [m] a place must also reach this much above its level's height
 MAX_LEVELS = 12  # [blocks] 4 static + 8 dynamic
 WATCH_STEP_DEG = 5.0  # [deg] steps of the watching point toward the base point, out of reach
 YAW_SAMPLES = tuple(math.radians(d) for d in (0.0, 22.5, 45.0, 67.5))  # [rad] block yaws
 TOWER_PARAMS = {
-    "tower_x": 0.52,  # [m] tower centre, base x (goal platform centre at 0.562)
+    "tower_x": 0.50,  # [m] tower centre, base x (goal platform centre at 0.562)
     "tower_abs_y": 0.10,  # [m] |y| of the tower centre (goal platform centre at |y| 0.169)
     "leans_deg": (25.0, 30.0, 35.0, 40.0, 45.0),  # [deg] candidate dynamic leans
-    "preplace_heights": (0.10, 0.05),  # [m] pre-place heights to try, in order
+    "preplace_heights": (0.10, 0.075, 0.05),  # [m] pre-place heights to try, in order
     "ring_samples": 24,  # [1] ring angles sampled per lean to rank its coverage
     "dynamic_watch_angle_deg": -30.0,  # [deg] watching point on the ring from the point
     # nearest the base (+ counter-clockwise, downstream): upstream, to see blocks coming;
@@ -102,13 +104,17 @@ class TowerStrategy(SeedStrategy):
         return T_pre, T_place, self._sighted(T_place)
 
     def _place_reachable(self, level: int, lean: float, preplace: float) -> bool:
-        seed = None
-        for T in self._place_poses(level, lean, preplace):
-            try:
-                seed = kinematics.inverse(T, self.seed_for(T) if seed is None else seed,
-                                          margin=self.settings.safety.joint_margin)
-            except IKError:
-                return False
+        """Whether IK reaches the place's poses in turn, as Transit, Lower and Retreat do, with
+        the tower at its level's height and PLACE_SLACK higher (a measured top varies)."""
+        for dz in (0.0, PLACE_SLACK):
+            seed = None
+            for T in self._place_poses(level, lean, preplace):
+                T[2, 3] += dz
+                try:
+                    seed = kinematics.inverse(T, self.seed_for(T) if seed is None else seed,
+                                              margin=self.settings.safety.joint_margin)
+                except IKError:
+                    return False
         return True
 
     def ring_coverage(self, lean: float) -> float:
@@ -162,9 +168,10 @@ class TowerStrategy(SeedStrategy):
         return self._plans[level]
 
     def _held_lean(self, bb: Blackboard) -> float:
-        """[rad] the lean of the grasp the held block was taken with (0 for top-down)."""
+        """[rad] the lean of the grasp the held block was taken with (0 for top-down); before
+        a grasp (DynamicWait plans the whole cycle) the lean the intercept chose."""
         g = bb.grasp
-        if g is None:
+        if g is None or bb.holding is None or g.name != bb.holding:
             return self.roll
         return math.acos(max(-1.0, min(1.0, -float(g.T_grasp[2, 2]))))
 
