@@ -207,6 +207,7 @@ def verify(c: Controller) -> str:
             bb.skipped.add(g.name)
     else:  # straight up, clear of the turntable and its blocks
         sk.move_line(g.T_lift, c.deadline, "up from the turntable")
+        _forget(c, g.name)  # the fingers may have pushed it: its track is stale, watch anew
     return "missed"
 
 
