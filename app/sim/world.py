@@ -175,7 +175,11 @@ class SimWorld:
                                     forces=ARM_FORCES.tolist())
         p.setJointMotorControlArray(body, FINGER_JOINTS, pb.POSITION_CONTROL,
                                     targetPositions=[half, half], forces=[20.0, 20.0])
-        p.changeDynamics(body, -1, activationState=pb.ACTIVATION_STATE_DISABLE_SLEEPING)
+        # Our arm must never sleep (it is driven); the opponent's stands still at neutral, so
+        # letting it sleep saves a third of the physics time and changes nothing it does.
+        ours = team == self.settings.team
+        p.changeDynamics(body, -1, activationState=pb.ACTIVATION_STATE_DISABLE_SLEEPING if ours
+                         else pb.ACTIVATION_STATE_ENABLE_SLEEPING)
         self.names[body] = f"{team}_robot"
         return body
 
