@@ -376,17 +376,16 @@ def test_turntable_tracking_on_simulator_frames():
         world.close()
 
 
-def test_belief_errors_summarise_distance_and_symmetric_angle():
+def test_pose_errors_read_distance_and_symmetric_angle():
     """A 3 mm shift and a quarter turn plus 2 degrees read as 3 mm and 2 degrees."""
-    from app.perception.accuracy import belief_errors
-    from states.blackboard import Detection
+    from app.perception.accuracy import pose_errors, summary
 
     T_true = _resting(STATIC_XY[0], 0.1, 0)
     T_bel = T_true.copy()
     T_bel[:3, :3] = rot_z(math.pi / 2 + math.radians(2.0)) @ T_true[:3, :3]
     T_bel[0, 3] += 0.003
-    d = Detection("cube0_static", 0, "static", T_bel, 0.0, 1, 2, 0.9)
-    out = belief_errors({"cube0_static": d}, {"cube0_static": T_true, "cube1_static": T_true})
-    assert out["position_error_mm"]["median"] == pytest.approx(3.0, abs=1e-6)
-    assert out["yaw_error_deg"]["median"] == pytest.approx(2.0, abs=1e-6)
-    assert out["position_error_mm"]["n"] == 1
+    mm, deg = pose_errors(T_bel, T_true)
+    assert mm == pytest.approx(3.0, abs=1e-6)
+    assert deg == pytest.approx(2.0, abs=1e-6)
+    out = summary([mm, 1.0, 5.0])
+    assert out["median"] == pytest.approx(3.0) and out["n"] == 3
