@@ -74,7 +74,7 @@ class Place:
     q_place: np.ndarray  # (7,) [rad]
 
 
-def _rot_z(a: float) -> np.ndarray:
+def rot_z(a: float) -> np.ndarray:
     c, s = math.cos(a), math.sin(a)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
@@ -139,7 +139,7 @@ def grasp_tcp(T_block, k: int, family: str = "top", grasp_depth: float = 0.0, ti
     block centre along TCP z (+ is deeper).
     """
     T = np.asarray(T_block, dtype=float)
-    R = T[:3, :3] @ _rot_z(k * math.pi / 2) @ _FLIP @ _rot_y(_pitch(family, tilt))
+    R = T[:3, :3] @ rot_z(k * math.pi / 2) @ _FLIP @ _rot_y(_pitch(family, tilt))
     return _pose(R, T[:3, 3] + grasp_depth * R[:, 2])
 
 
@@ -182,7 +182,7 @@ def place_pose(
     top-down).
     """
     x, y = (float(v) for v in goal_xy)
-    T_block = _pose(_rot_z(yaw), (x, y, stack_height(n, platform_top, block)))
+    T_block = _pose(rot_z(yaw), (x, y, stack_height(n, platform_top, block)))
     T_release = T_block.copy()
     T_release[2, 3] += clearance
     T_place = grasp_tcp(T_release, k, family, grasp_depth, tilt)
@@ -307,7 +307,7 @@ def choose_place(
     """
     ik, off = ik or kinematics.inverse, _offsets(offsets)
     q_current = np.asarray(q_current, dtype=float)
-    T_probe = _pose(_rot_z(yaw), (*goal_xy, stack_height(n, platform_top, block)))
+    T_probe = _pose(rot_z(yaw), (*goal_xy, stack_height(n, platform_top, block)))
     best = None
     for k in _ks(T_probe, family):
         T_block, T_place, T_pre = place_pose(

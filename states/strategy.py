@@ -15,6 +15,8 @@ from typing import Callable, ClassVar
 
 import numpy as np
 
+from motion import grasp
+
 from settings.model import Settings
 from states.blackboard import Blackboard, Detection
 
@@ -169,16 +171,10 @@ class Strategy(ABC):
         q[6] = min(max(q7, -2.8), 2.8)
         return q
 
-    def top_down(self, xyz, yaw: float = 0.0, roll: float = 0.0) -> np.ndarray:
-        """TCP pose at xyz with the fingers' approach along world -z, tilted by roll about the
-        TCP x axis, then turned by yaw about world z. With yaw 0 a positive roll leans the
-        approach toward -mirror * y, this team's turntable side."""
-        c, s = math.cos(yaw), math.sin(yaw)
-        Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-        cr, sr = math.cos(roll), -math.sin(roll) * self.mirror
-        R_down = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])
-        Rx = np.array([[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]])
-        T = np.eye(4)
-        T[:3, :3] = Rz @ Rx @ R_down
-        T[:3, 3] = xyz
-        return T
+    def top_down(self, xyz, yaw: float = 0.0) -> np.ndarray:
+        """TCP pose at xyz with the fingers' approach along world -z, the hand turned by yaw
+        about world z (motion.grasp's top-down grasp of a block at that pose)."""
+        T_block = np.eye(4)
+        T_block[:3, :3] = grasp.rot_z(yaw)
+        T_block[:3, 3] = xyz
+        return grasp.grasp_tcp(T_block, 0, "top")

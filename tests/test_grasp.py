@@ -37,7 +37,7 @@ def _cube_rotations() -> list[np.ndarray]:
 
 def _block(x, y, z, yaw, R_extra=None) -> np.ndarray:
     T = np.eye(4)
-    T[:3, :3] = g._rot_z(yaw) @ (np.eye(3) if R_extra is None else R_extra)
+    T[:3, :3] = g.rot_z(yaw) @ (np.eye(3) if R_extra is None else R_extra)
     T[:3, 3] = (x, y, z)
     return T
 

@@ -123,7 +123,7 @@ class SeedStrategy(Strategy):
             T_up[:3, 3] = (*self.tower_xy, z)
             T_place = grasp.grasp_tcp(T_up, 0, self._family(), 0.0, tilt=self.roll)
         else:
-            T_place = self.top_down((*self.tower_xy, z), 0.0, 0.0)
+            T_place = self.top_down((*self.tower_xy, z))
         T_pre = T_place.copy()
         T_pre[2, 3] += self.offsets.preplace_height
         T_back = T_pre.copy()
@@ -163,7 +163,7 @@ class SeedStrategy(Strategy):
         r = a.dynamic_radius + self._param("dynamic_watch_inward")
         x, y = cx + r * math.cos(toward_base), cy + r * math.sin(toward_base)
         z = a.turntable_height + self.block / 2 + self._param("dynamic_watch_height")
-        return self.top_down((x, y, z), toward_base + PI, 0.0)  # TCP x toward the centre
+        return self.top_down((x, y, z), toward_base + PI)  # TCP x toward the centre
 
     def dynamic(self, bb: Blackboard) -> DynamicPlan | None:
         if not self.go_dynamic(bb):

@@ -138,7 +138,7 @@ class TowerStrategy(SeedStrategy):
                 phi = -zone + 2 * zone * (i + 0.5) / n
                 for yaw in YAW_SAMPLES:
                     T = np.eye(4)
-                    T[:3, :3] = _rot_z(yaw + phi)
+                    T[:3, :3] = grasp.rot_z(yaw + phi)
                     T[:3, 3] = (cx + a.dynamic_radius * math.cos(toward + phi),
                                 cy + a.dynamic_radius * math.sin(toward + phi),
                                 a.turntable_height + self.block / 2)
@@ -227,7 +227,7 @@ class TowerStrategy(SeedStrategy):
         for i in range(steps + 1):
             toward = math.atan2(-cy, -cx) + math.radians(angle * (1 - i / max(steps, 1)))
             x, y = cx + r * math.cos(toward), cy + r * math.sin(toward)
-            T = self.top_down((x, y, z), toward + math.pi, 0.0)  # TCP x toward the centre
+            T = self.top_down((x, y, z), toward + math.pi)  # TCP x toward the centre
             try:
                 kinematics.inverse(T, self.seed_for(T), margin=self.settings.safety.joint_margin)
                 return T
@@ -266,7 +266,3 @@ class TowerStrategy(SeedStrategy):
             return f"the tower has {MAX_LEVELS} blocks"
         return ""
 
-
-def _rot_z(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
