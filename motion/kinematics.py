@@ -42,20 +42,31 @@ T_7_TCP = _T_7_FLANGE @ T_FLANGE_TCP
 
 
 def link_frames(q) -> np.ndarray:
-    """Frames of joints 1..7, the flange and the TCP in the base frame: (9, 4, 4).
+    """Frames of joints 1..7, the flange and the TCP in the base frame: (9, 4, 4) for q (7,),
+    (N, 9, 4, 4) for a batch q (N, 7) (trajectory validation checks every sample at once).
 
     Index i (0-6) is the frame of joint i+1 (its z axis is the joint axis, origin on it);
     7 is the flange, 8 the TCP.
     """
     q = np.asarray(q, dtype=float)
-    out = np.empty((9, 4, 4))
-    T = np.eye(4)
+    batch = np.atleast_2d(q)
+    n = len(batch)
+    out = np.empty((n, 9, 4, 4))
+    T = np.broadcast_to(np.eye(4), (n, 4, 4))
     for i in range(7):
-        T = T @ _dh(panda.DH_ALPHA[i], panda.DH_A[i], panda.DH_D[i], float(q[i]))
-        out[i] = T
-    out[7] = T @ _T_7_FLANGE
-    out[8] = T @ T_7_TCP
-    return out
+        ca, sa = math.cos(panda.DH_ALPHA[i]), math.sin(panda.DH_ALPHA[i])
+        a, d = panda.DH_A[i], panda.DH_D[i]
+        cq, sq = np.cos(batch[:, i]), np.sin(batch[:, i])
+        A = np.zeros((n, 4, 4))  # _dh for every sample
+        A[:, 0, 0], A[:, 0, 1], A[:, 0, 3] = cq, -sq, a
+        A[:, 1, 0], A[:, 1, 1], A[:, 1, 2], A[:, 1, 3] = sq * ca, cq * ca, -sa, -d * sa
+        A[:, 2, 0], A[:, 2, 1], A[:, 2, 2], A[:, 2, 3] = sq * sa, cq * sa, ca, d * ca
+        A[:, 3, 3] = 1.0
+        T = T @ A
+        out[:, i] = T
+    out[:, 7] = T @ _T_7_FLANGE
+    out[:, 8] = T @ T_7_TCP
+    return out[0] if q.ndim == 1 else out
 
 
 def forward(q) -> np.ndarray:

@@ -231,34 +231,13 @@ def plan_chain(qs, limits: Limits, dt: float = 1 / 240) -> Trajectory:
 # --- validation -------------------------------------------------------------------------------
 
 
-def _frames_batch(q: np.ndarray) -> np.ndarray:
-    """link_frames for many configurations at once: (N, 7) -> (N, 9, 4, 4), same indices."""
-    n = len(q)
-    out = np.empty((n, 9, 4, 4))
-    T = np.broadcast_to(np.eye(4), (n, 4, 4))
-    for i in range(7):
-        ca, sa = math.cos(panda.DH_ALPHA[i]), math.sin(panda.DH_ALPHA[i])
-        a, d = panda.DH_A[i], panda.DH_D[i]
-        cq, sq = np.cos(q[:, i]), np.sin(q[:, i])
-        A = np.zeros((n, 4, 4))
-        A[:, 0, 0], A[:, 0, 1], A[:, 0, 3] = cq, -sq, a
-        A[:, 1, 0], A[:, 1, 1], A[:, 1, 2], A[:, 1, 3] = sq * ca, cq * ca, -sa, -d * sa
-        A[:, 2, 0], A[:, 2, 1], A[:, 2, 2], A[:, 2, 3] = sq * sa, cq * sa, ca, d * ca
-        A[:, 3, 3] = 1.0
-        T = T @ A
-        out[:, i] = T
-    out[:, 7] = T @ kinematics._T_7_FLANGE
-    out[:, 8] = T @ kinematics.T_7_TCP
-    return out
-
-
 def floor_points(q: np.ndarray) -> np.ndarray:
     """The points the safety floor applies to, (N, 7, 3) for q (N, 7), named by FLOOR_POINTS.
 
     TCP; both fingertips (TCP +/- half the maximum opening along the hand's y, and
     FINGERTIP_HALF_LENGTH further along its z); the origins of joints 5, 6, 7 and the flange.
     """
-    F = _frames_batch(np.atleast_2d(np.asarray(q, dtype=float)))
+    F = kinematics.link_frames(np.atleast_2d(np.asarray(q, dtype=float)))
     tcp, y, z = F[:, 8, :3, 3], F[:, 8, :3, 1], F[:, 8, :3, 2]
     tip = tcp + panda.FINGERTIP_HALF_LENGTH * z
     half = panda.GRIPPER_MAX_WIDTH / 2

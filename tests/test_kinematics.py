@@ -68,6 +68,19 @@ def _bullet_frame(p, cid, body, link) -> np.ndarray:
     return _pose(R, s[4])
 
 
+def test_batched_link_frames_match_forward_per_configuration():
+    """link_frames of an (N, 7) batch gives each configuration's frames; its TCP is forward(q)."""
+    rng = np.random.default_rng(11)
+    qs = rng.uniform(panda.Q_MIN, panda.Q_MAX, size=(6, 7))
+    batch = kinematics.link_frames(qs)
+    assert batch.shape == (6, 9, 4, 4)
+    for k, q in enumerate(qs):
+        np.testing.assert_allclose(batch[k], kinematics.link_frames(q), atol=1e-12,
+                                   err_msg=f"configuration {k}")
+        np.testing.assert_allclose(batch[k, 8], kinematics.forward(q), atol=1e-12,
+                                   err_msg=f"TCP of configuration {k}")
+
+
 def test_link_frames_match_pybullet_urdf(bullet_panda):
     """Joint frames 1-7, the flange (panda_link8) and the TCP agree with PyBullet's URDF."""
     p, cid, body = bullet_panda
