@@ -210,6 +210,12 @@ def test_monitor_counts_arm_contact_and_refuses_limits(world):
     with pytest.raises(SafetyError, match="joint limits"):
         robot.execute(traj)
     assert robot.safety_report()["counts"]["joint_limit"] == 1
+    q0 = robot.joint_state().q
+    fast = np.vstack([q0, q0 + 0.05])  # 0.05 rad in one 1/240 s sample: 12 rad/s
+    dq = np.vstack([np.zeros(7), np.full(7, 0.05 * 240)])
+    with pytest.raises(SafetyError, match="refused by the simulator.*velocity"):
+        robot.execute(Trajectory(1 / 240, fast, dq, np.zeros_like(fast)))
+    assert_allclose(robot.joint_state().q, q0, atol=1e-3, err_msg="nothing was streamed")
 
 
 @pytest.mark.slow

@@ -25,14 +25,13 @@ from app.sim.camera import Renderer
 from app.sim.monitor import SafetyMonitor
 from app.sim.world import ARM_FORCES, ARM_JOINTS, FINGER_JOINTS, SimWorld
 from motion import kinematics, panda
-from motion.trajectory import Trajectory
+from motion.trajectory import Limits, LimitViolation, Trajectory, validate
 
 START_TOL = 0.05  # [rad] a trajectory must start this close to the measured configuration
-RATE_RTOL = 1e-3  # [1] allowance over the joint velocity limits
 GRIPPER_SETTLE_SPEED = 1e-3  # [m/s] finger speed under which the gripper has settled
 GRIPPER_SETTLE_S = 0.05  # [s] the fingers must stay settled this long
 GRIPPER_MIN_S = 0.05  # [s] before settling may be declared (the motor needs to start)
-FLOOR_CHECK_HZ = 100.0  # [Hz] samples of a trajectory checked against the floor before moving
+PANDA_LIMITS = Limits.scaled(1.0, 1.0, 1.0)  # the robot's own limits; settings only scale down
 MAX_CHARGE_S = 30.0  # [s] one charge is capped: a debugger pause must not end the match
 
 
@@ -134,27 +133,22 @@ class SimRobot:
         )
 
     def _validate(self, traj: Trajectory) -> None:
-        t = self._now()
-        if not self.monitor.check_command(traj.q, t):
+        """The backend's own last check before streaming: the same validation as the safety
+        gate (`motion.trajectory.validate`), at the Panda's full limits, and that the
+        trajectory starts where the arm is. A configuration past the joint limits also counts
+        as a breach in the monitor."""
+        if not self.monitor.check_command(traj.q, self._now()):
             raise SafetyError(f"trajectory leaves the joint limits: {self.monitor.events[-1:]}")
-        over = np.abs(traj.dq) > panda.V_MAX * (1 + RATE_RTOL)
-        if over.any():
-            i, j = np.argwhere(over)[0]
-            raise SafetyError(f"sample {i}: joint {j + 1} at {traj.dq[i, j]:.3f} rad/s exceeds "
-                              f"{panda.V_MAX[j]} rad/s")
         q_now, _ = self._q_dq()
         gap = np.abs(traj.q[0] - q_now).max()
         if gap > START_TOL:
             raise SafetyError(f"trajectory starts {gap:.3f} rad from the measured configuration "
                               f"(allowed {START_TOL})")
-        stride = max(1, int(round(1.0 / (FLOOR_CHECK_HZ * traj.dt))))
-        floor = self.settings.safety.floor_z
-        for i in list(range(0, len(traj.q), stride)) + [len(traj.q) - 1]:
-            T = kinematics.forward(traj.q[i])
-            tip = T[:3, 3] + T[:3, 2] * panda.FINGERTIP_HALF_LENGTH
-            if min(T[2, 3], tip[2]) + self.T_world_base[2, 3] < floor:
-                raise SafetyError(f"sample {i}: fingertips at z {tip[2]:.4f} m below the floor "
-                                  f"{floor} m")
+        floor = self.settings.safety.floor_z - self.T_world_base[2, 3]  # in the base frame
+        try:
+            validate(traj, PANDA_LIMITS, floor_z=floor)
+        except LimitViolation as exc:
+            raise SafetyError(f"trajectory refused by the simulator: {exc}") from exc
 
     @_backend_call
     def execute(self, trajectory: Trajectory, deadline: float | None = None,
