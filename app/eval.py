@@ -26,6 +26,13 @@ def summarize(report: dict[str, Any]) -> dict[str, Any]:
     return row
 
 
+def _crash_row(settings: Settings, seed: int, error: str, wall_s: float | None) -> dict[str, Any]:
+    """The row of a match that did not finish: no score, the error recorded."""
+    return {"seed": seed, "team": settings.team, "strategy": settings.strategy.name, "score": 0,
+            "stacked": {"static": 0, "dynamic": 0}, "elapsed_s": None, "wall_s": wall_s,
+            "safety": None, "error": error}
+
+
 def _play_one(settings_json: str, seed: int) -> dict[str, Any]:
     """Worker: one match; never raises (a crash becomes the row's error)."""
     from app.match import play
@@ -35,13 +42,10 @@ def _play_one(settings_json: str, seed: int) -> dict[str, Any]:
     try:
         return summarize(play(settings))
     except Exception as exc:  # recorded, not re-raised: one crash must not stop the others
-        return {
-            "seed": seed, "team": settings.team, "strategy": settings.strategy.name,
-            "score": 0, "stacked": {"static": 0, "dynamic": 0}, "elapsed_s": None,
-            "wall_s": round(time.perf_counter() - start, 2), "safety": None,
-            "error": f"{type(exc).__name__}: {exc}",
-            "traceback": traceback.format_exc(limit=8),
-        }
+        row = _crash_row(settings, seed, f"{type(exc).__name__}: {exc}",
+                         round(time.perf_counter() - start, 2))
+        row["traceback"] = traceback.format_exc(limit=8)
+        return row
 
 
 def aggregate(runs: list[dict[str, Any]]) -> dict[str, Any]:
@@ -103,11 +107,8 @@ def run(
                 try:
                     rows[s] = fut.result()
                 except Exception as exc:  # the worker process itself died
-                    rows[s] = {"seed": s, "team": settings.team,
-                               "strategy": settings.strategy.name, "score": 0,
-                               "stacked": {"static": 0, "dynamic": 0}, "elapsed_s": None,
-                               "wall_s": None, "safety": None,
-                               "error": f"worker died: {type(exc).__name__}: {exc}"}
+                    rows[s] = _crash_row(settings, s, f"worker died: {type(exc).__name__}: {exc}",
+                                         None)
                 progress.step(rows[s])
     runs = [rows[s] for s in seeds]
     return {"runs": runs, "summary": aggregate(runs)}
