@@ -8,6 +8,7 @@ is shared between processes). Ctrl-C cancels what is outstanding and keeps what 
 
 from __future__ import annotations
 
+import math
 import statistics
 import sys
 import time
@@ -20,6 +21,7 @@ from settings.model import Settings
 # STALL_FACTOR x the match duration + STALL_MARGIN_S (a match takes 0.1-0.3 x its duration).
 STALL_FACTOR = 4.0
 STALL_MARGIN_S = 300.0
+FAILURES_KEPT = 5  # the first failures' reasons an eval row keeps
 SUMMARY_KEYS = ("seed", "team", "strategy", "score", "stacked", "elapsed_s", "wall_s", "safety")
 
 
@@ -34,8 +36,26 @@ def summarize(report: dict[str, Any]) -> dict[str, Any]:
         row["opponent"] = {k: opp.get(k) for k in ("team", "strategy", "score", "stacked",
                                                     "safety")}
         row["result"] = report.get("result")
+    row.update(_diagnosis(report))
     row["error"] = None
     return row
+
+
+def _diagnosis(report: dict[str, Any]) -> dict[str, Any]:
+    """What a reader of an eval needs to see why a seed scored what it did: why the match
+    stopped, its failures, when the last block was released (the controller's Release that
+    went ok) and the self-calibration's error against the true mount (simulation only)."""
+    released = [t["t"] for t in report.get("transitions") or []
+                if t.get("source", "").endswith("_Place_Release") and t.get("trigger") == "ok"]
+    calibration = report.get("calibration") or {}
+    failures = report.get("failures") or []
+    return {
+        "stop_reason": report.get("stop_reason"),
+        "failures": len(failures),
+        "failure_reasons": [f.get("reason") for f in failures[:FAILURES_KEPT]],
+        "last_block_s": released[-1] if released else None,
+        "calibration_error": calibration.get("error_vs_true"),
+    }
 
 
 def _crash_row(settings: Settings, seed: int, error: str, wall_s: float | None) -> dict[str, Any]:
@@ -72,8 +92,30 @@ def aggregate(runs: list[dict[str, Any]]) -> dict[str, Any]:
         "crashes": sum(1 for r in runs if r["error"] is not None),
         "violations": violations,
         "all_static": sum(1 for r in runs if (r.get("stacked") or {}).get("static", 0) >= 4),
+        **_timing_and_calibration(runs),
         **_head_to_head(runs),
     }
+
+
+def _spread(values: list[float]) -> dict[str, float] | None:
+    """median, p95 and max of a sample (None when empty)."""
+    if not values:
+        return None
+    ordered = sorted(values)
+    p95 = ordered[min(len(ordered) - 1, math.ceil(0.95 * len(ordered)) - 1)]
+    return {"median": statistics.median(ordered), "p95": p95, "max": ordered[-1]}
+
+
+def _timing_and_calibration(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """The mean match time to the last released block, and the distribution of the
+    self-calibration's error against the true mount, over the runs that have them."""
+    last = [r["last_block_s"] for r in runs if r.get("last_block_s") is not None]
+    errors = [r["calibration_error"] for r in runs if r.get("calibration_error")]
+    out: dict[str, Any] = {"last_block_s_mean": statistics.fmean(last) if last else None}
+    if errors:
+        out["calibration_mm"] = _spread([e["translation_mm"] for e in errors])
+        out["calibration_deg"] = _spread([e["rotation_deg"] for e in errors])
+    return out
 
 
 def _head_to_head(runs: list[dict[str, Any]]) -> dict[str, Any]:
@@ -173,6 +215,7 @@ def table(result: dict[str, Any]) -> str:
         lines.append(
             f"{r['seed']:>5} {r['score']:>7} {st.get('static', 0):>6} {st.get('dynamic', 0):>4} "
             f"{_fmt(r.get('elapsed_s')):>8} {_fmt(r.get('wall_s')):>7}  {r['error'] or ''}{versus}"
+            f"{_why(r)}"
         )
     s = result["summary"]
     if "wins" in s:
@@ -184,6 +227,13 @@ def table(result: dict[str, Any]) -> str:
         f"all-4-static {s['all_static']}/{len(result['runs'])}  crashes {s['crashes']}  "
         f"violations {s['violations']}"
     )
+    if s.get("last_block_s_mean") is not None:
+        lines.append(f"last block released at {s['last_block_s_mean']:.1f} s (mean)")
+    if s.get("calibration_mm"):
+        mm, deg = s["calibration_mm"], s["calibration_deg"]
+        lines.append(f"calibration error: {mm['median']:.2f} / {mm['p95']:.2f} / {mm['max']:.2f} mm "
+                     f"and {deg['median']:.3f} / {deg['p95']:.3f} / {deg['max']:.3f} deg "
+                     f"(median / p95 / max)")
     if result.get("wall_s"):
         n = len(result["runs"])
         lines.append(f"{n} matches in {result['wall_s']:.0f} s of wall time on "
@@ -191,6 +241,15 @@ def table(result: dict[str, Any]) -> str:
     if result.get("interrupted"):
         lines.append(f"interrupted: seeds {result['cancelled']} cancelled")
     return "\n".join(lines)
+
+
+def _why(row: dict[str, Any]) -> str:
+    """For a row that is not a full tower: why it stopped and its first failure."""
+    st = row.get("stacked") or {}
+    if row.get("error") or st.get("static", 0) + st.get("dynamic", 0) >= 12:
+        return ""
+    first = (row.get("failure_reasons") or [""])[0]
+    return f"  stop: {row.get('stop_reason') or '-'}" + (f"; first failure: {first}" if first else "")
 
 
 def _fmt(v) -> str:

@@ -36,3 +36,46 @@ def test_a_crash_is_recorded_in_its_row_and_the_other_matches_go_on(monkeypatch)
     assert (summary["min"], summary["max"]) == (0, 3000)
     assert summary["violations"] == 1  # seed 3's one; the crashed row has no safety section
     assert "RuntimeError" in evaluation.table(result)
+
+
+def _released(t: float) -> dict:
+    return {"t": t, "source": "Dynamic_Place_Release", "dest": "Dynamic_Place_Retreat",
+            "trigger": "ok"}
+
+
+def test_a_row_says_why_it_stopped_when_its_last_block_went_and_the_calibration_error():
+    """The row keeps the stop reason, the failures, the last released block's time (a stuck
+    release does not count) and the calibration error; the aggregate spreads them."""
+    stuck = {"t": 70.0, "source": "Dynamic_Place_Release", "dest": "Recover", "trigger": "stuck"}
+    reports = [
+        {"score": 57000, "stacked": {"static": 4, "dynamic": 7}, "stop_reason": "time is up",
+         "transitions": [_released(50.0), _released(60.0), stuck],
+         "failures": [{"t": 70.0, "state": "Dynamic_Place_Release", "reason": "did not open"}],
+         "calibration": {"ok": True, "error_vs_true": {"translation_mm": 1.0,
+                                                        "rotation_deg": 0.1}}},
+        {"score": 68000, "stacked": {"static": 4, "dynamic": 8}, "stop_reason": "12 blocks",
+         "transitions": [_released(130.0)], "failures": [],
+         "calibration": {"ok": True, "error_vs_true": {"translation_mm": 3.0,
+                                                        "rotation_deg": 0.3}}},
+    ]
+    rows = [evaluation.summarize(r) for r in reports]
+    assert rows[0]["last_block_s"] == 60.0 and rows[1]["last_block_s"] == 130.0
+    assert rows[0]["failures"] == 1 and rows[0]["failure_reasons"] == ["did not open"]
+    assert rows[0]["stop_reason"] == "time is up"
+    summary = evaluation.aggregate(rows)
+    assert summary["last_block_s_mean"] == pytest.approx(95.0)
+    assert summary["calibration_mm"] == {"median": 2.0, "p95": 3.0, "max": 3.0}
+    assert summary["calibration_deg"]["max"] == pytest.approx(0.3)
+    for r, seed in zip(rows, (0, 1)):
+        r.update(seed=seed, elapsed_s=100.0, wall_s=10.0)
+    text = evaluation.table({"runs": rows, "summary": summary})
+    assert "stop: time is up; first failure: did not open" in text  # the short tower says why
+    assert "12 blocks" not in text  # a full tower needs no explanation
+    assert "last block released at 95.0 s" in text
+
+
+def test_a_row_without_transitions_or_calibration_has_none_of_them():
+    row = evaluation.summarize({"score": 0, "stacked": {"static": 0, "dynamic": 0}})
+    assert row["last_block_s"] is None and row["calibration_error"] is None
+    summary = evaluation.aggregate([row | {"error": None}])
+    assert summary["last_block_s_mean"] is None and "calibration_mm" not in summary
