@@ -12,7 +12,7 @@ from numpy.testing import assert_allclose
 
 from app import tags
 from app.robot import Robot, SafetyError
-from app.sim import assets, camera, layout, referee
+from app.sim import assets, camera, layout, monitor, referee
 from motion import kinematics, panda
 from motion.trajectory import Trajectory
 from settings.model import Settings
@@ -204,6 +204,16 @@ def test_monitor_counts_arm_contact_and_refuses_limits(world):
     report = robot.safety_report()
     assert report["counts"]["contact"] >= 1, report
     assert "cube15_dynamic" in report["events"][0]["detail"], report
+    # a finger bumping a block with the hand wide open pushes it: a contact, not a grasp
+    assert sum(robot.gripper_state().positions) >= monitor.BUMP_WIDTH
+    before = report["counts"]["contact"]
+    T_finger = np.eye(4)
+    T_finger[:3, 3] = world.p.getLinkState(robot.body, 9)[4]
+    world.place_block("cube14_dynamic", T_finger)
+    robot.wait(0.05)
+    report = robot.safety_report()
+    assert report["counts"]["contact"] > before, report
+    assert any("link 9 touches cube14_dynamic" in e["detail"] for e in report["events"]), report
     q = np.tile(robot.joint_state().q, (3, 1))
     q[1:, 3] = panda.Q_MAX[3] + 0.01
     traj = Trajectory(1 / 240, q, np.zeros_like(q), np.zeros_like(q))

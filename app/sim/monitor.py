@@ -3,7 +3,8 @@
 Five kinds: a commanded configuration outside the joint limits (`joint_limit`), a robot point
 of links 4-7, the hand or the fingers below `safety.floor_z` (`floor`), a contact of the arm
 with anything but a block in hand (`contact`; the fingers may touch blocks - that is grasping -
-but nothing else), a contact with the other team's robot (`robot`), and a contact, fingers
+but nothing else, and not with the hand wide open: a finger bumping a block while the fingers
+are at least BUMP_WIDTH apart pushes it, it does not grasp it), a contact with the other team's robot (`robot`), and a contact, fingers
 included, with a block on the other team's platforms or tower (`foreign_block`). A contact
 between the robots counts for the robot that touched: the one whose touching link moves
 faster (both when their speeds are within ROBOT_SPEED_TOL). A lasting condition counts once,
@@ -28,6 +29,9 @@ MAX_EVENTS = 10  # breaches recorded in full; the rest are only counted
 LIMIT_ATOL = 1e-9  # [rad] rounding allowance at the joint limits
 ROBOT_SPEED_TOL = 0.01  # [m/s] touching links this close in speed: the contact counts for both
 THEIRS = "touched by the other robot"  # a robot-robot contact the other robot made
+# [m] finger width at or above which a finger touching a block is a bump, not a grasp: a centred
+# 50 mm block first touches the fingers at 50 mm, and a release has let go long before this
+BUMP_WIDTH = 0.075
 ON_PLATFORM_TOL = 0.01  # [m] a block centre this far below a platform's block height is off it
 
 
@@ -62,6 +66,7 @@ class SafetyMonitor:
         self._contact_points = functools.partial(pb.getContactPoints, bodyA=self.body,
                                                  physicsClientId=cid)
         self._aabb = functools.partial(pb.getAABB, self.body, physicsClientId=cid)
+        self._joint_states = functools.partial(pb.getJointStates, physicsClientId=cid)
         self._base_pose = functools.partial(pb.getBasePositionAndOrientation, physicsClientId=cid)
 
     def _breach(self, t: float, kind: str, detail: str) -> None:
@@ -143,9 +148,15 @@ class SafetyMonitor:
                 out.add((link, other, "robot" if self._touched_by_us(c) else THEIRS))
                 continue
             if link in FINGER_JOINTS and other in self._block_bodies:
-                continue
+                if not self._hand_open():
+                    continue
             out.add((link, other, "contact"))
         return sorted(out)
+
+    def _hand_open(self) -> bool:
+        """Whether the fingers are at least BUMP_WIDTH apart (wide open, not on a block)."""
+        states = self._joint_states(self.body, FINGER_JOINTS)
+        return states[0][0] + states[1][0] >= BUMP_WIDTH
 
     def lowest_point(self, link: int) -> float:
         """[m] world z of the link's lowest collision-mesh vertex."""
