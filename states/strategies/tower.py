@@ -53,6 +53,10 @@ TOWER_PARAMS = {
     # nearest the base (+ counter-clockwise, downstream): upstream, to see blocks coming;
     # nearer the base point in WATCH_STEP_DEG steps while out of reach
     "dynamic_watch_inward": 0.10,  # [m] the seed's, further in (reaches further upstream)
+    # [m] pre-grasp back along the approach from the grasp (the seed's 0.06 left the open
+    # fingertips about 1 cm above the block's top at a 40 deg lean, and the joint move there
+    # dipped into it: blue seed 0's first dynamic block was pushed 2 cm and fell off the tower)
+    "dynamic_pregrasp_height": 0.10,
     "dynamic_commit_s": 10.0,  # [s] furthest an intercept may lie beyond the earliest time
     # asked; a later one is not waited for (look again: an unseen block may come sooner)
     "top_follow_max": 0.015,  # [m] a place follows the measured top block when it is this
