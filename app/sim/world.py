@@ -87,8 +87,9 @@ class SimWorld:
             numSubSteps=0,
             deterministicOverlappingPairs=1,
         )
-        if self.gui:
+        if self.gui:  # the window draws nothing until the arena is built (see _gui_ready)
             p.configureDebugVisualizer(pb.COV_ENABLE_GUI, 0)
+            p.configureDebugVisualizer(pb.COV_ENABLE_RENDERING, 0)
         self.names: dict[int, str] = {}
         self.table = self._box("table", TABLE_HALF, (0.3, 0.0, -TABLE_HALF[2]), COLOURS["table"])
         self.static_platform: dict[str, int] = {}
@@ -111,8 +112,21 @@ class SimWorld:
         for spec in layout.arena_blocks(self.arena, settings.seed):
             self.blocks[spec.name] = self._block(self._on_true_surface(spec))
         self.check_kinematics(settings.team)
+        if self.gui:
+            self._gui_ready()
         self.step(int(round(SETTLE_S / self.dt)))
         self.steps = 0  # the match clock starts after set-up
+
+    def _gui_ready(self) -> None:
+        """Turn the window's drawing on, once per physics step. The GUI client serves every
+        command from its window's render loop, so by default each command waits for a frame to
+        be drawn: with software OpenGL (Mesa's llvmpipe, e.g. under Xvfb) about 10 ms a call,
+        which made a match run hundreds of times slower than real time. Drawing once per
+        stepSimulation leaves the other calls unblocked; without shadows a frame costs about half.
+        Building with drawing off spares a redraw per body made."""
+        self.p.configureDebugVisualizer(pb.COV_ENABLE_SINGLE_STEP_RENDERING, 1)
+        self.p.configureDebugVisualizer(pb.COV_ENABLE_SHADOWS, 0)  # half the cost of a frame
+        self.p.configureDebugVisualizer(pb.COV_ENABLE_RENDERING, 1)
 
     # -- building ---------------------------------------------------------------------------
 
