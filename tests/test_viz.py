@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import subprocess
 import sys
 from pathlib import Path
 
@@ -155,6 +157,39 @@ def test_plot_of_a_real_report(recorded, tmp_path):
     assert cv2.imread(str(out)).shape[:2] == PNG_SIZE[::-1]
 
 
+GUI_MATCH_S = 3.0  # [s]: under Xvfb's software OpenGL a GUI match runs ~30x slower than real time
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not os.environ.get("DISPLAY"),
+                    reason="--gui needs a display and DISPLAY is unset: run pytest under "
+                           "xvfb-run (Debian package xvfb) to include this test")
+def test_gui_recording_reads_back(tmp_path):
+    """`--gui --record`: the match plays in the PyBullet window (its own process: one GUI per
+    process) and the video reads back with the frame size and count of the match, and shows
+    the arena (not a blank frame)."""
+    mp4, report_path = tmp_path / "gui.mp4", tmp_path / "run.json"
+    subprocess.run([sys.executable, "-m", "app", "--team", "blue", "--seed", "0", "--gui",
+                    "--duration", str(GUI_MATCH_S), "--set", "calibration.online=false",
+                    "--record", str(mp4), "--report", str(report_path)],
+                   check=True, cwd=Path(__file__).resolve().parents[1], capture_output=True)
+    report = json.loads(report_path.read_text())
+    cap = cv2.VideoCapture(str(mp4))
+    frames = []
+    while True:
+        ok, frame = cap.read()
+        if not ok:
+            break
+        frames.append(frame)
+    cap.release()
+    w, h = video.OVERVIEW_SIZE[0], video.OVERVIEW_SIZE[1] + video.HEADER_PX
+    assert frames and frames[-1].shape == (h, w, 3)
+    assert abs(len(frames) - report["elapsed_s"] * video.DEFAULT_FPS) <= FRAME_TOL
+    assert report["recording"]["frames"] == len(frames)
+    overview = frames[-1][video.HEADER_PX:]
+    assert overview.std() > 10, "the overview camera drew the arena"
+
+
 # -- plots of small files ----------------------------------------------------------------------
 
 
@@ -219,6 +254,85 @@ def test_plot_writes_a_png_of_the_expected_size(tmp_path, name, data):
     src.write_text(json.dumps(data))
     assert cli.main(["plot", str(src)]) == 0
     assert cv2.imread(str(tmp_path / f"{name}.png")).shape[:2] == PNG_SIZE[::-1]
+
+
+def _calibrated_report() -> dict:
+    """A report as the default strategy writes one: Calibrate first, a Recover, a failure."""
+    report = _report()
+    shift = 3.0  # [s] of Calibrate before the run of _report()
+    report["transitions"] = ([{"t": 0.0, "source": "Idle", "dest": "Calibrate", "trigger": "go"}]
+                             + [{**tr, "t": tr["t"] + shift, "source": tr["source"].replace(
+                                 "Idle", "Calibrate")} for tr in report["transitions"][1:]])
+    report["elapsed_s"] += shift
+    for key in ("failures", "score_trace", "joint_trace"):
+        section = report[key]
+        if isinstance(section, list):
+            report[key] = [{**f, "t": f["t"] + shift} for f in section]
+        else:
+            section["t"] = [t + shift for t in section["t"]]
+    return report
+
+
+def test_run_figure_every_band_has_a_legend_entry_and_failures_are_marked():
+    """Each colour of the state timeline (phase and state rows, Calibrate and Recover
+    included) is named in the legend; each failure is one red mark at its time; the score
+    line ends at the final score."""
+    from matplotlib.colors import to_hex
+
+    from app.viz import plot_run
+
+    report = _calibrated_report()
+    fig = plot.figure(report, "run.json")
+    timeline, score_ax = fig.axes[0], fig.axes[1]
+    drawn = {to_hex(c) for coll in timeline.collections for c in coll.get_facecolors()}
+    legend = next(ax.get_legend() for ax in fig.axes[3:] if ax.get_legend() is not None)
+    named = {to_hex(h.get_facecolor()) for h in legend.legend_handles}
+    assert plot_run.STATE_RGB["Calibrate"] in drawn and plot_run.STATE_RGB["Recover"] in drawn
+    assert drawn <= named, sorted(drawn - named)
+    marks = [ln for ln in timeline.lines if ln.get_marker() == "X"]
+    assert [float(ln.get_xdata()[0]) for ln in marks] == [f["t"] for f in report["failures"]]
+    score_line = next(ln for ln in score_ax.lines if ln.get_label() == "score")
+    assert score_line.get_ydata()[-1] == report["score"]
+    assert score_line.get_xdata()[-1] == report["elapsed_s"]
+
+
+def test_eval_figure_marks_every_crash_and_every_match_with_violations():
+    """One red cross per crashed match, one orange ring per match with safety violations,
+    one point per finished match."""
+    from matplotlib.colors import same_color
+
+    from app.viz import plot_eval
+
+    data = _eval()
+    ax = plot.figure(data, "eval.json").axes[0]
+    drawn = [ln for ln in ax.lines if len(ln.get_xdata())]  # legend proxies have no data
+    crosses = [ln for ln in drawn if ln.get_marker() == "X"
+               and same_color(ln.get_color(), plot_eval.CRASH_RGB)]
+    rings = [ln for ln in drawn if ln.get_marker() == "o" and ln.get_markerfacecolor() == "none"
+             and same_color(ln.get_markeredgecolor(), plot_eval.VIOLATION_RGB)]
+    points = [ln for ln in drawn if ln.get_marker() == "o" and ln.get_markerfacecolor() != "none"
+              and ln.get_label().startswith("_")]
+    runs = data["runs"]
+    assert len(crosses) == sum(r["error"] is not None for r in runs) > 0
+    assert len(rings) == sum(bool((r["safety"] or {}).get("violations")) for r in runs) > 0
+    assert len(points) == sum(r["error"] is None for r in runs)
+    assert all(ln.get_ydata()[0] == 0 for ln in crosses), "a crash sits on the floor"
+
+
+def test_tournament_heatmap_is_the_score_rate_of_each_pairing():
+    """The heatmap's cells are (wins + draws / 2) / matches, our strategy down and the
+    opponent's across, each annotated W-D-L; a pairing without matches is blank."""
+    from matplotlib.image import AxesImage
+
+    data = {"pairs": [{"ours": "seed", "theirs": "tower", "wins": 1, "draws": 2, "losses": 7},
+                      {"ours": "tower", "theirs": "seed", "wins": 7, "draws": 2, "losses": 1},
+                      {"ours": "tower", "theirs": "tower", "wins": 0, "draws": 0, "losses": 0}]}
+    ax = plot.figure(data, "tournament.json").axes[0]
+    image = next(a for a in ax.get_children() if isinstance(a, AxesImage))
+    grid = np.ma.filled(image.get_array(), np.nan)
+    assert np.allclose(grid, [[np.nan, 0.2], [0.8, np.nan]], equal_nan=True)
+    texts = {t.get_text() for t in ax.texts}
+    assert {"1-2-7", "7-2-1", "no match"} <= texts, texts
 
 
 @pytest.mark.parametrize("ext, magic", [("svg", b"<?xml"), ("pdf", b"%PDF")])

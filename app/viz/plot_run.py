@@ -1,8 +1,9 @@
 """The figure of one run report: state timeline, score over time, joint speeds.
 
-- Timeline: two rows of bands over match time, the phase (Static, Dynamic, Recover, ...) and
-  the state inside it (Scan, Grasp_Approach, ...), each in its colour; failures as numbered
-  red marks with their reasons listed beside the plot.
+- Timeline: two rows of bands over match time, the phase (Static or Dynamic; outside a phase,
+  the state itself: Calibrate, Recover) and the state inside it (Scan, Grasp_Approach, ...),
+  each in its colour; failures as numbered red marks with their reasons listed beside the
+  plot.
 - Score: the referee's score over time (`score_trace`, reports written with `--report`), each
   placed block marked where its release ended (static grey, dynamic gold); without a trace,
   only the final score.
@@ -19,8 +20,7 @@ import numpy as np
 from app.viz.plot import PlotError, need
 from states import machine
 
-PHASE_RGB = {"Idle": "#bbbbbb", "Calibrate": "#17becf", "Static": "#8da0cb",
-             "Dynamic": "#e5c494", "Recover": "#e78ac3", "Done": "#dddddd"}
+PHASE_RGB = {"Static": "#8da0cb", "Dynamic": "#e5c494"}  # outside a phase: the state's colour
 STATE_RGB = {
     "Idle": "#cccccc", "Done": "#e6e6e6", "Recover": "#d62728", "Calibrate": "#17becf",
     "Scan": "#1f77b4", "DynamicWait": "#6baed6",
@@ -118,15 +118,17 @@ def _timeline(ax, transitions, failures, end) -> None:
         phase = machine.phase_of(state) or state
         local = machine.local_name(state)
         ax.broken_barh([(start, stop - start)], (1.05, 0.9),
-                       color=PHASE_RGB.get(phase, state_colour(phase)), linewidth=0)
+                       color=PHASE_RGB.get(phase, state_colour(local)), linewidth=0)
         ax.broken_barh([(start, stop - start)], (0.05, 0.9), color=state_colour(local),
                        linewidth=0)
     for i, f in enumerate(failures, start=1):
         ax.plot([f["t"]], [0.5], marker="X", color=FAIL_RGB, markersize=9,
                 markeredgecolor="white", zorder=5)
-        if i <= MAX_LISTED_FAILURES:
-            ax.annotate(str(i), (f["t"], 0.95), textcoords="offset points", xytext=(0, 2),
-                        ha="center", fontsize=8, color=FAIL_RGB, zorder=6)
+        if i <= MAX_LISTED_FAILURES:  # the number beside the mark, on the state row
+            ax.annotate(str(i), (f["t"], 0.5), textcoords="offset points", xytext=(6, 0),
+                        ha="left", va="center", fontsize=8, fontweight="bold", color=FAIL_RGB,
+                        zorder=6, bbox={"boxstyle": "round,pad=0.1", "fc": "white",
+                                        "ec": "none", "alpha": 0.8})
     ax.set_ylim(0, 2)
     ax.set_yticks([0.5, 1.5], ["state", "phase"])
     ax.set_title("state timeline", fontsize=10, loc="left")
@@ -206,13 +208,16 @@ def _joints(ax, report) -> None:
     used = trace.get("velocity_limit_used")
     if isinstance(used, list) and len(used) == len(limit):
         share = float(np.max(np.asarray(used, float) / limit))
-        ax.axhline(share, color="#555", linestyle="--", linewidth=1,
-                   label=f"allowed ({share:.0%})")
-    ax.axhline(1.0, color=FAIL_RGB, linewidth=1.2, label="limit")
+        if share < 1.0 - 1e-6:  # at 100 % it would hide under the limit line
+            ax.axhline(share, color="#555", linestyle="--", linewidth=1,
+                       label=f"allowed ({share:.0%})")
+    ax.axhline(1.0, color="black", linewidth=1.2, label="limit")  # red is joint 4's colour
     ax.set_ylim(0, max(1.08, float(np.nanmax(frac, initial=0)) * 1.05))
     ax.set_ylabel("fraction of limit")
     ax.grid(True, alpha=0.3)
-    ax.legend(loc="upper right", fontsize=7, ncol=5)
+    # one row above the axes, right of the title: inside, it hid the peaks it names
+    ax.legend(loc="lower right", bbox_to_anchor=(1.0, 1.0), fontsize=7, ncol=9,
+              frameon=False, handlelength=1.2, columnspacing=0.8, borderaxespad=0.1)
 
 
 def _legend(ax, ax_t, failures) -> None:
@@ -221,8 +226,7 @@ def _legend(ax, ax_t, failures) -> None:
     known = [machine.local_name(s) for s in machine.LEAVES]
     states = [s for s in STATE_RGB if s in known] + sorted(set(known) - set(STATE_RGB))
     handles = [Patch(color=state_colour(s), label=s) for s in states]
-    handles += [Patch(color=c, label=f"phase {p}") for p, c in PHASE_RGB.items()
-                if p in ("Static", "Dynamic")]
+    handles += [Patch(color=c, label=f"phase {p}") for p, c in PHASE_RGB.items()]
     ax.legend(handles=handles, loc="upper left", fontsize=8, title="states", frameon=False)
     if failures:
         lines = [f"{i}. {f['t']:.1f} s {machine.local_name(f['state'])}: "
