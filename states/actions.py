@@ -14,6 +14,7 @@ from typing import Any, Callable, Protocol
 
 import numpy as np
 
+from motion import kinematics
 from motion.trajectory import PLAN_ERRORS
 from settings.model import Settings
 from states import calibration
@@ -265,9 +266,23 @@ def release(c: Context) -> str:
         _fail(c, f"fingers did not open: {1000 * state.width:.1f} mm")
         return "stuck"
     c.placed = (c.bb.holding or c.cycle.grasp.name, c.cycle.grasp.kind)
+    _carried_off(c, c.placed[0])
     c.bb.holding = None
     c.held_recoveries = 0
     return "ok"
+
+
+def _carried_off(c: Context, name: str | None) -> None:
+    """Note a dynamic block let go of at the tower: it cannot come round on the turntable."""
+    if name is not None and name.endswith("_dynamic"):
+        c.bb.carried_off.add(name)
+
+
+def _over_tower(c: Context, place: PlacePlan) -> bool:
+    """Whether the TCP is within a block's length of the tower column (horizontally)."""
+    T = kinematics.forward(c.skills.q())
+    tx, ty = place.tower_xy
+    return math.hypot(T[0, 3] - tx, T[1, 3] - ty) < c.settings.arena.block_size
 
 
 def _on_tower(c: Context, detections, place: PlacePlan) -> list:
@@ -481,6 +496,8 @@ def recover(c: Context) -> str:
             return "placedynamic" if kind == "dynamic" else "placestatic"
         _fail(c, f"set {bb.holding} down where it was (could not place it)")
         _best_effort(c, "setting down", lambda: sk.open(c.deadline))
+        if c.cycle is not None and c.cycle.place is not None and _over_tower(c, c.cycle.place):
+            _carried_off(c, bb.holding)
         bb.holding = None
     else:
         _best_effort(c, "opening", lambda: sk.open(c.deadline))

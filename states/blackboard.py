@@ -54,6 +54,9 @@ class Blackboard:
     tower_measured: bool = True
     tower_top_xy: tuple[float, float] | None = None  # [m] the top block's centre, as last seen
     tower_blocks: list[str] = field(default_factory=list)  # names placed on the tower, in order
+    # dynamic blocks this robot carried off the turntable to its tower (released there, or set
+    # down there by Recover): none of them can come round again
+    carried_off: set[str] = field(default_factory=set)
     stacked: dict[str, int] = field(default_factory=lambda: {"static": 0, "dynamic": 0})
     failures: list[Failure] = field(default_factory=list)
     attempts: dict[str, int] = field(default_factory=dict)  # [1] grasp closes per block
@@ -85,6 +88,7 @@ class Blackboard:
             "tower_top_xy": None if self.tower_top_xy is None
             else [round(v, 4) for v in self.tower_top_xy],
             "tower_blocks": list(self.tower_blocks),
+            "carried_off": sorted(self.carried_off),
             "stacked": dict(self.stacked),
             "attempts": dict(self.attempts),
             "skipped": sorted(self.skipped),

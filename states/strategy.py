@@ -158,7 +158,13 @@ class Strategy(ABC):
         return self.budget_s.get(state, 10.0)
 
     def should_stop(self, bb: Blackboard) -> str:
-        """A reason to end the match now, or "" to go on."""
+        """A reason to end the match now, or "" to go on: by default, once this robot has
+        carried every one of the arena's turntable blocks off the turntable (nothing can
+        come round any more; watching an empty turntable to the end of the match scores
+        nothing)."""
+        count = self.settings.arena.dynamic_count
+        if count > 0 and len(bb.carried_off) >= count:
+            return f"all {count} turntable blocks are carried off"
         return ""
 
     # -- helpers for subclasses ------------------------------------------------------------

@@ -142,9 +142,10 @@ class Played:
         i = self.edges.index(edge)
         return self.edges[i + 1]
 
-    def entered(self, state: str) -> int:
-        """Index of the first record that enters `state`."""
-        return next(i for i, r in enumerate(self.result.transitions) if r["dest"] == state)
+    def entered(self, state: str, last: bool = False) -> int:
+        """Index of the first (or the last) record that enters `state`."""
+        hits = [i for i, r in enumerate(self.result.transitions) if r["dest"] == state]
+        return hits[-1] if last else hits[0]
 
     def failures_in(self, state: str) -> list[str]:
         return [f["reason"] for f in self.result.failures if f["state"] == state]
@@ -171,9 +172,11 @@ WITH_DYNAMIC = {"cube0_static": block_pose(*STATIC_XY), "cube8_dynamic": ring_bl
 
 def play(blocks=STATIC_BLOCK, *, dynamic: bool = False, duration: float | None = None,
          robot_cls=FakeRobot, perception_cls=FakePerception, perception_kw=None,
-         **robot_kw) -> Played:
+         dynamic_count: int | None = None, **robot_kw) -> Played:
     duration = duration if duration is not None else (DYNAMIC_S if dynamic else STATIC_S)
     s = Settings(team="blue")
+    if dynamic_count is not None:  # the arena's turntable blocks, as the rules say
+        s.arena.dynamic_count = dynamic_count
     s.match.duration_s = duration
     s.strategy.static_only = not dynamic
     world = FakeWorld(blocks, turntable_xy=TURNTABLE_XY if dynamic else None)
@@ -328,6 +331,29 @@ def test_static_then_a_turning_block_stacked_by_a_timed_descent(played):
     assert p.on_tower("cube8_dynamic", 1), p.world.blocks["cube8_dynamic"][:3, 3]
     assert p.edges[-1] == ("Dynamic_DynamicWait", "stop", "Done")
     assert "no dynamic block" in p.bb.stop_reason and p.robot.closes == 2
+
+
+@scenario("every turntable block carried off")
+def _():
+    return play(WITH_DYNAMIC, dynamic=True, dynamic_count=1)
+
+
+def test_once_every_turntable_block_is_carried_off_the_match_stops_at_once(played):
+    """An arena of one turntable block: once it is released on the tower, DynamicWait stops
+    the match without watching the empty turntable (another frame would be wasted time);
+    with the rules' 8 the same play watches on until nothing comes within reach."""
+    p = played("every turntable block carried off")
+    assert p.bb.tower_blocks == ["cube0_static", "cube8_dynamic"]
+    assert p.bb.carried_off == {"cube8_dynamic"}
+    assert p.edges[-1] == ("Dynamic_DynamicWait", "stop", "Done")
+    assert p.bb.stop_reason == "all 1 turntable blocks are carried off"
+    last_wait = p.entered("Dynamic_DynamicWait", last=True)
+    assert p.frames_at[-1] == p.frames_at[last_wait], "no frame of the empty turntable"
+    watched_on = played("static then dynamic")
+    assert watched_on.bb.carried_off == {"cube8_dynamic"}
+    assert "no dynamic block" in watched_on.bb.stop_reason
+    assert watched_on.frames_at[-1] > watched_on.frames_at[
+        watched_on.entered("Dynamic_DynamicWait", last=True)]
 
 
 @scenario("static miss", ("Static_Grasp_Verify", "missed", "Static_Scan"))

@@ -379,6 +379,9 @@ class TowerStrategy(SeedStrategy):
         return PlacePlan(self.tower_xy, T_pre, T_place, T_back, self.seed_for(T_pre))
 
     def should_stop(self, bb: Blackboard) -> str:
+        reason = super().should_stop(bb)
+        if reason:
+            return reason
         if bb.tower_count(self.block) >= MAX_LEVELS:
             return f"the tower has {MAX_LEVELS} blocks"
         off = float(np.hypot(*self.top_offset(bb)))
