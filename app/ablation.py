@@ -18,7 +18,8 @@ from settings.realism import RealismSettings, profile_values
 
 # effect -> the realism fields that make it (the table's rows, in this order)
 EFFECTS: dict[str, tuple[str, ...]] = {
-    "camera_mount": ("camera_translation_error", "camera_rotation_error_deg"),
+    "camera_mount": ("camera_translation_error", "camera_rotation_error_deg",
+                     "camera_error_spread"),
     "image_noise": ("image_noise_sigma",),
     "motion_blur": ("motion_blur", "exposure_s"),
     "frame_latency": ("frame_latency_s",),

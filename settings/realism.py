@@ -73,6 +73,14 @@ class RealismSettings(BaseModel):
         description="[deg] true camera mount rotation relative to the believed one, about TCP "
                     "x, y, z (applied x, then y, then z)",
     )
+    camera_error_spread: tuple[Annotated[float, Field(ge=0.0, le=0.05)],
+                               Annotated[float, Field(ge=0.0, le=10.0)]] = Field(
+        (0.0, 0.0),
+        description="[m], [deg] a further camera mount error drawn per match from the seed, "
+                    "uniform within +/- these per TCP axis (translation, rotation), added to "
+                    "camera_translation_error and camera_rotation_error_deg: many different "
+                    "mounts over an eval's seeds, not one",
+    )
     image_noise_sigma: float = Field(
         0.0, ge=0, le=50, description="[grey levels] Gaussian sensor noise per pixel and channel"
     )

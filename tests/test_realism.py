@@ -167,6 +167,35 @@ def test_true_camera_mount_applies_translation_and_rotation_in_the_tcp_frame():
     assert_allclose(x[:3, :3], Rx @ panda.T_EE_CAMERA[:3, :3], atol=1e-12)
 
 
+def test_a_camera_error_spread_draws_a_mount_per_seed_within_it():
+    """With camera_error_spread each seed draws its own mount error within +/- the spread per
+    axis, on top of the fixed one; the same seed draws it again; no spread draws nothing."""
+    from app.sim.realism import RobotRealism
+
+    def drawn(seed: int, team: str = "blue", **realism) -> RobotRealism:
+        return RobotRealism.draw(_settings(seed, **realism), team)
+
+    spread = {"camera_error_spread": (0.025, 2.0), "camera_translation_error": (0.01, 0, 0)}
+    errors = []
+    for seed in range(40):
+        r = drawn(seed, **spread)
+        t = np.subtract(r.settings.camera_translation_error, (0.01, 0, 0))
+        a = np.asarray(r.settings.camera_rotation_error_deg)
+        assert np.all(np.abs(t) <= 0.025) and np.all(np.abs(a) <= 2.0), (seed, t, a)
+        assert_allclose(r.T_ee_camera_true, true_camera_mount(r.settings), atol=0)
+        assert r.report()["camera_translation_error_m"] == list(r.settings.camera_translation_error)
+        errors.append(np.concatenate([t, a]))
+    errors = np.array(errors)
+    assert np.all(errors[:, :3].std(axis=0) > 0.01), "spread over the whole range, per axis"
+    assert np.all(np.abs(errors[:, :3]).max(axis=0) > 0.02)
+    again = drawn(7, **spread)
+    assert again.settings.camera_translation_error == drawn(7, **spread).settings.camera_translation_error
+    assert drawn(7, "red", **spread).settings.camera_translation_error != \
+        again.settings.camera_translation_error, "each robot its own mount"
+    plain = drawn(7, camera_translation_error=(0.01, 0, 0))
+    assert plain.settings.camera_translation_error == (0.01, 0.0, 0.0)
+
+
 # -- image effects (pure) -------------------------------------------------------------------------
 
 
@@ -513,8 +542,10 @@ def test_states_and_perception_never_read_realism():
 
 
 def test_every_effect_field_is_in_the_hardware_profile():
-    """The profile covers every field but the team's camera translation."""
-    assert set(EFFECT_FIELDS) == set(HARDWARE) | {"camera_translation_error"}
+    """The profile covers every field but the team's camera translation and the random
+    mount spread (an eval's tool for many mounts; the profile's mount is the lab's fact)."""
+    assert set(EFFECT_FIELDS) == set(HARDWARE) | {"camera_translation_error",
+                                                  "camera_error_spread"}
 
 
 # -- ablation --------------------------------------------------------------------------------------

@@ -58,6 +58,20 @@ def true_camera_mount(r: RealismSettings, T_ee_camera: np.ndarray = panda.T_EE_C
     return T
 
 
+def camera_error(r: RealismSettings, seed: int, team: str) -> RealismSettings:
+    """The realism settings with the camera mount error in force for one robot in one match:
+    the fixed error plus, with camera_error_spread, a uniform draw within +/- the spread per
+    axis (its own stream, so no other draw changes)."""
+    shift, turn = r.camera_error_spread
+    if shift == 0.0 and turn == 0.0:
+        return r
+    g = rng(seed, f"camera-mount-{team}")
+    t = np.asarray(r.camera_translation_error, dtype=float) + g.uniform(-shift, shift, 3)
+    a = np.asarray(r.camera_rotation_error_deg, dtype=float) + g.uniform(-turn, turn, 3)
+    return r.model_copy(update={"camera_translation_error": tuple(float(v) for v in t),
+                                "camera_rotation_error_deg": tuple(float(v) for v in a)})
+
+
 @dataclass(frozen=True)
 class Wobble:
     """The turntable speed's slow variation: speed(t) = base (1 + amplitude sin(2 pi t / period
@@ -158,6 +172,7 @@ class RobotRealism:
         offsets = np.zeros(7)
         if r.joint_offset_sigma > 0:
             offsets = rng(seed, f"joints-{team}").normal(0.0, r.joint_offset_sigma, 7)
+        r = camera_error(r, seed, team)  # the mount error in force: the report shows it
         return cls(r, true_camera_mount(r), offsets, rng(seed, f"fingers-{team}"),
                    rng(seed, f"frame-drops-{team}"), rng(seed, f"image-noise-{team}"),
                    rng(seed, f"false-tags-{team}"))
