@@ -2,7 +2,7 @@
 (video), with --log (Rerun) and with --report's traces, the same match each time.
 
     .venv/bin/python benchmarks/record.py [--team blue] [--seed 0] [--duration 60]
-        [--strategy seed] [--repeats 1] [--no-log] [--json FILE]
+        [--strategy S] [--repeats 1] [--no-log] [--json FILE]
 
 Compute charging is off so every variant plays the identical match (the same transitions:
 checked), and the factor is match seconds per second of wall time and per CPU second (this
@@ -60,7 +60,7 @@ def main() -> int:
     ap.add_argument("--team", default="blue")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--duration", type=float, default=60.0)
-    ap.add_argument("--strategy", default="seed")
+    ap.add_argument("--strategy", default=None, help="default: the settings' (tower)")
     ap.add_argument("--repeats", type=int, default=1)
     ap.add_argument("--no-log", action="store_true", help="skip the Rerun variant")
     ap.add_argument("--json", metavar="FILE")
@@ -68,6 +68,7 @@ def main() -> int:
     settings = load_settings(None, ["sim.charge_compute=false"], cli={
         "team": args.team, "seed": args.seed, "duration": args.duration,
         "strategy": args.strategy})
+    args.strategy = settings.strategy.name
     variants = ["plain", "record", "traces"] + ([] if args.no_log else ["log"])
     results: dict[str, list[dict]] = {v: [] for v in variants}
     with tempfile.TemporaryDirectory() as tmp:

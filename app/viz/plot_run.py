@@ -40,6 +40,7 @@ def state_colour(local: str) -> str:
     return FALLBACK_RGB[sum(map(ord, local)) % len(FALLBACK_RGB)]
 FAIL_RGB = "#d62728"
 MAX_LISTED_FAILURES = 8  # failures listed by reason; more are counted
+CLUSTER_FRACTION = 0.03  # [1] of the match: failures closer than this share one label
 REASON_CHARS = 58  # a reason is cut to this many characters in the list
 
 
@@ -121,20 +122,35 @@ def _timeline(ax, transitions, failures, end) -> None:
                        color=PHASE_RGB.get(phase, state_colour(local)), linewidth=0)
         ax.broken_barh([(start, stop - start)], (0.05, 0.9), color=state_colour(local),
                        linewidth=0)
-    for i, f in enumerate(failures, start=1):
+    for f in failures:
         ax.plot([f["t"]], [0.5], marker="X", color=FAIL_RGB, markersize=9,
                 markeredgecolor="white", zorder=5)
-        if i <= MAX_LISTED_FAILURES:  # the number beside the mark, on the state row
-            ax.annotate(str(i), (f["t"], 0.5), textcoords="offset points", xytext=(6, 0),
-                        ha="left", va="center", fontsize=8, fontweight="bold", color=FAIL_RGB,
-                        zorder=6, bbox={"boxstyle": "round,pad=0.1", "fc": "white",
-                                        "ec": "none", "alpha": 0.8})
+    for first, last, t in _clusters(failures, CLUSTER_FRACTION * end):
+        if first > MAX_LISTED_FAILURES:
+            break
+        label = str(first) if first == last else f"{first}-{last}"
+        ax.annotate(label, (t, 0.5), textcoords="offset points", xytext=(6, 0),
+                    ha="left", va="center", fontsize=8, fontweight="bold", color=FAIL_RGB,
+                    zorder=6, bbox={"boxstyle": "round,pad=0.1", "fc": "white",
+                                    "ec": "none", "alpha": 0.8})
     ax.set_ylim(0, 2)
     ax.set_yticks([0.5, 1.5], ["state", "phase"])
     ax.set_title("state timeline", fontsize=10, loc="left")
     if not transitions:
         ax.text(0.5, 1.0, "no transitions in this report", ha="center", va="center",
                 transform=ax.transAxes, fontsize=9, color="#666")
+
+
+def _clusters(failures, gap: float) -> list[tuple[int, int, float]]:
+    """(first, last, t of the last) failure numbers of each run of failures less than `gap`
+    apart: one label per run, since numbers a second apart overprint at a match's scale."""
+    out: list[tuple[int, int, float]] = []
+    for i, f in enumerate(failures, start=1):
+        if out and f["t"] - out[-1][2] < gap:
+            out[-1] = (out[-1][0], i, f["t"])
+        else:
+            out.append((i, i, f["t"]))
+    return out
 
 
 def _placed(transitions) -> list[tuple[float, str]]:
