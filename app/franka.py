@@ -10,11 +10,13 @@ here. The course's `safe_set_joint_positions_velocities` silently ignores a comm
 distance from the measured state, by the Euclidean norm over the 7 joints, exceeds 0.25 rad or
 2.0 rad/s: this adapter checks every sample against the same norms (with a margin,
 STREAM_MARGIN) before sending it, and
-watches the stream: when the measured pose stays more than STALL_TOL from the last command while
-moving less than FOLLOW_FRACTION of the commands' advance, for more than STALL_PERIODS control
-periods (refused, stalled or blocked), it holds the arm and
-raises BackendError, which the state machine's Recover handles, instead of streaming into a
-void. `--backend franka-sim` plays this same adapter over an emulation of the course API
+watches the stream (`StreamWatch`): when the measured pose stays further than STALL_TOL +
+STALL_LAG_S x speed from the sample due now while moving less than FOLLOW_FRACTION of the
+commands' advance, for more than STALL_PERIODS control periods, or does not come within
+END_TOL of a trajectory's end within END_SETTLE_S of its last sample (refused, stalled or
+blocked), it holds the arm and raises BackendError, which the state machine's Recover handles,
+instead of streaming into a void. Control periods keep their schedule: the adapter's own compute
+time does not stretch them. `--backend franka-sim` plays this same adapter over an emulation of the course API
 (`app.sim.course_emulation`).
 """
 
@@ -34,12 +36,22 @@ STREAM_VELOCITY_STEP = 2.0  # [rad/s] the course's threshold: norm over 7 joints
 # The course checks a command against the joint state when it receives it, a little after ours:
 # the arm moves meanwhile (more on a busy computer), so we keep this fraction of its norms.
 STREAM_MARGIN = 0.8  # [1]
-# The measured pose lags the command (impedance control): in the course API emulation at most
-# 0.014 rad (norm) at the default limits (benchmarks/franka_sim_lag.py), about half of this.
-STALL_TOL = 0.03  # [rad] norm over 7 joints of (last command - measured pose)
-STALL_PERIODS = 2  # [control periods] tolerated beyond STALL_TOL before BackendError
-FOLLOW_FRACTION = 0.7  # [1] an arm moving less than this fraction of the commands' advance
-# over a control period is not following them
+# The measured pose lags the sample due now (impedance control): in the course API emulation
+# at most 0.0025 rad (norm), at the start of a move (benchmarks/franka_sim_lag.py). A stream
+# that is ignored leaves the arm on the last accepted command: it coasts on that command's
+# velocity and falls behind the stream only slowly (in the emulation about |dq| t^2 / 0.28 s),
+# so a tolerance of a few hundredths of a rad is reached only after 0.1 s on a 30 % velocity
+# move. The tolerance is a small floor that grows with the commanded speed.
+STALL_TOL = 0.004  # [rad] norm over 7 joints of (sample due now - measured pose), at rest
+STALL_LAG_S = 0.004  # [s] plus this much of the last command's speed (norm over 7 joints)
+STALL_LAG_S2 = 1e-4  # [s^2] plus this much of the commands' acceleration (norm): the lag of a
+# followed stream is largest where it accelerates (0.0038 rad at 20 rad/s^2 in the emulation)
+STALL_PERIODS = 2  # [control periods] tolerated beyond the tolerance before BackendError
+FOLLOW_FRACTION = 0.85  # [1] an arm moving less than this fraction of the commands' advance
+# over a control period is not following them (a late period leaves a lag, but the arm keeps
+# moving with the stream meanwhile)
+END_TOL = 0.01  # [rad] norm: after the last sample the arm must come this close to the end ...
+END_SETTLE_S = 0.05  # [s] ... within this long (the final command resent each period)
 HOLD_VELOCITY_STEP = STREAM_MARGIN * STREAM_VELOCITY_STEP  # [rad/s] cut per period when holding
 HOLD_MAX_PERIODS = 10  # [control periods] at most, to bring the arm to rest (2.6 rad/s per joint
 # on all 7 is a norm of 6.9 rad/s: 4 periods)
@@ -65,6 +77,52 @@ def stream_refusal(q_cmd, dq_cmd, q, dq, margin: float = STREAM_MARGIN) -> str |
                 f"ignores > {STREAM_VELOCITY_STEP}, we keep under "
                 f"{margin * STREAM_VELOCITY_STEP:.3g})")
     return None
+
+
+class StreamWatch:
+    """Tells a stream the arm follows from one it does not (refused, stalled or blocked).
+
+    Each control period, the pose measured before the next sample is compared with that
+    sample (due now): further than STALL_TOL + STALL_LAG_S x the last command's speed +
+    STALL_LAG_S2 x the commands' acceleration (norms over 7 joints) while moving less than
+    FOLLOW_FRACTION of the commands' advance over the period is one period behind; more than
+    STALL_PERIODS in a row is a stall."""
+
+    def __init__(self):
+        self.q_sent: np.ndarray | None = None  # the last command
+        self.dq_sent = np.zeros(7)  # [rad/s] its velocity
+        self.t_sent = 0.0  # [s] when it was sent
+        self.speed = 0.0  # [rad/s] its velocity's norm
+        self.q_before: np.ndarray | None = None  # the pose measured when it was sent
+        self.behind = 0  # [control periods] in a row
+
+    def sent(self, q, dq, q_measured, t: float) -> None:
+        self.q_sent = np.asarray(q, dtype=float)
+        self.dq_sent = np.asarray(dq, dtype=float)
+        self.t_sent = t
+        self.speed = float(np.linalg.norm(dq))
+        self.q_before = np.asarray(q_measured, dtype=float)
+
+    def check(self, q_now, q_next, dq_next, t: float) -> str | None:
+        """Why the arm is taken to have stopped following (after the period that ends at
+        backend time t with q_now measured and the sample (q_next, dq_next) due), or None."""
+        if self.q_sent is None:
+            return None
+        q_next = np.asarray(q_next, dtype=float)
+        lag = float(np.linalg.norm(q_next - q_now))
+        period = max(t - self.t_sent, WAIT_RESOLUTION_S)
+        accel = float(np.linalg.norm(np.asarray(dq_next, float) - self.dq_sent)) / period
+        tol = STALL_TOL + STALL_LAG_S * self.speed + STALL_LAG_S2 * accel
+        moved = float(np.linalg.norm(q_now - self.q_before))
+        advanced = float(np.linalg.norm(q_next - self.q_sent))
+        stuck = lag > tol and moved < FOLLOW_FRACTION * advanced
+        self.behind = self.behind + 1 if stuck else 0
+        if self.behind <= STALL_PERIODS:
+            return None
+        return (f"measured pose {lag:.4f} rad (norm over 7 joints) from the last command "
+                f"(tolerance {tol:.4f} at {self.speed:.2f} rad/s, {accel:.1f} rad/s^2), moving {moved:.4f} rad while "
+                f"the command moved {advanced:.4f}, for {self.behind} control periods "
+                f"(> {STALL_PERIODS})")
 
 
 class FrankaRobot:
@@ -113,9 +171,8 @@ class FrankaRobot:
         the arm where it is and raises BackendError. (`stop_on_contact` is not available on
         this backend: the course API reports no contacts.)"""
         start = self.time()
-        q_sent: np.ndarray | None = None
-        behind = 0  # [control periods] in a row behind by STALL_TOL and not following
-        q_before: np.ndarray | None = None  # the pose measured when q_sent was sent
+        watch = StreamWatch()
+        tick = start  # [s] the control periods' schedule: compute time does not stretch them
         while True:
             t = self.time()
             q_now, _ = self._measured()
@@ -123,36 +180,53 @@ class FrankaRobot:
                 q_end = self._hold()
                 return ExecResult(False, "deadline", t, q_end)
             q, dq = trajectory.at(t - start)
-            if q_sent is not None:
-                # Behind, and not moving with the commands: a late period (a busy computer)
-                # leaves a lag too, but the arm keeps moving with the stream meanwhile.
-                lag = float(np.linalg.norm(q_sent - q_now))
-                moved = float(np.linalg.norm(q_now - q_before))
-                advanced = float(np.linalg.norm(q - q_sent))  # over the same period
-                stuck = lag > STALL_TOL and moved < FOLLOW_FRACTION * advanced
-                behind = behind + 1 if stuck else 0
-                if behind > STALL_PERIODS:
-                    self._hold()
-                    raise BackendError(
-                        f"the arm stopped following the stream: measured pose {lag:.3f} rad "
-                        f"(norm over 7 joints) from the last command, moving {moved:.4f} rad "
-                        f"while the command moved {advanced:.4f}, for {behind} control periods "
-                        f"(> {STALL_PERIODS} beyond {STALL_TOL}): refused or stalled"
-                    )
+            stalled = watch.check(q_now, q, dq, t)
+            if stalled is not None:
+                self._hold()
+                raise BackendError(f"the arm stopped following the stream: {stalled}: "
+                                   f"refused or stalled")
             q_chk, dq_chk = self._measured()  # fresh: the course checks the newest state
             refusal = stream_refusal(q, dq, q_chk, dq_chk)
             if refusal is not None:
-                if q_sent is not None:
+                if watch.q_sent is not None:
                     self._hold()
-                where = "trajectory start" if q_sent is None else f"t={t - start:.3f} s"
+                where = "trajectory start" if watch.q_sent is None else f"t={t - start:.3f} s"
                 raise BackendError(f"the course API may ignore the sample at {where}: "
                                    f"{refusal}: replan from the current state")
             self.arm.safe_set_joint_positions_velocities(q, dq)
-            q_sent, q_before = q, q_now
+            watch.sent(q, dq, q_now, t)
             if t - start >= trajectory.duration:
-                q_end, _ = self._measured()
-                return ExecResult(True, "", t, q_end)
-            self._sleep(self.dt)
+                return self._arrive(trajectory.end, deadline)
+            tick = max(tick + self.dt, self.time())  # late: the next period starts now
+            self._wait_until(tick)
+
+    def _arrive(self, q_end: np.ndarray, deadline: float | None) -> ExecResult:
+        """After the last sample: the arm must come within END_TOL of the end within
+        END_SETTLE_S (the final command resent each period, which a refusal of the stream's
+        last samples would otherwise leave unreached); BackendError if it does not."""
+        q_end = np.asarray(q_end, dtype=float)
+        settle_end = self.time() + END_SETTLE_S
+        while True:
+            q, dq = self._measured()
+            gap = float(np.linalg.norm(q_end - q))
+            t = self.time()
+            if gap <= END_TOL:
+                return ExecResult(True, "", t, q)
+            if deadline is not None and t >= deadline:
+                return ExecResult(False, "deadline", t, self._hold())
+            if t >= settle_end - WAIT_RESOLUTION_S:
+                self._hold()
+                raise BackendError(f"the arm did not reach the trajectory's end: {gap:.3f} rad "
+                                   f"(norm over 7 joints) from it {END_SETTLE_S:g} s after the "
+                                   f"last sample (> {END_TOL}): refused or stalled")
+            if stream_refusal(q_end, np.zeros(7), q, dq) is None:
+                self.arm.safe_set_joint_positions_velocities(q_end, np.zeros(7))
+            self._wait_until(min(settle_end, t + self.dt))
+
+    def _wait_until(self, t_end: float) -> None:
+        left = t_end - self.time()
+        if left > WAIT_RESOLUTION_S:
+            self._sleep(left)
 
     def _measured(self) -> tuple[np.ndarray, np.ndarray]:
         q = self.arm.get_positions()

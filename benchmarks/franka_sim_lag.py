@@ -4,7 +4,7 @@ backend's position motor, measured in the same run on the same moves.
 Each move is planned with ruckig at the default settings' fractions of the Panda's limits and
 streamed at the control rate into (a) the emulation's softened impedance (IMPEDANCE_KP,
 IMPEDANCE_KD) and (b) PyBullet's default position-motor gains (what SimRobot streams into).
-Lag: norm over 7 joints of (command - pose measured one control period later) [rad]; settle:
+Lag: norm over 7 joints of (the sample due - the pose measured then) [rad]; settle:
 time after the last sample until the pose is within 1 mrad (norm) of the end.
 
     .venv/bin/python benchmarks/franka_sim_lag.py [--moves 5] [--seed 0]
@@ -67,7 +67,7 @@ def main() -> None:
           f"x{r.acceleration_scale} acceleration, x{r.jerk_scale} jerk, {r.control_hz:g} Hz")
     print(f"{'':24} {'max lag rad':>12} {'median lag':>11} {'settle s':>9} {'duration s':>11}")
     for name, out in rows.items():
-        med = {k: statistics.median(m[k] for m in out) for k in out[0]}
+        med = {k: statistics.median(m[k] for m in out) for k in out[0] if k != "lags_rad"}
         worst = max(m["max_lag_rad"] for m in out)
         print(f"{name:24} {worst:12.4f} {med['median_lag_rad']:11.4f} {med['settle_s']:9.3f} "
               f"{med['duration_s']:11.2f}   (max over moves; medians)")

@@ -10,13 +10,14 @@ import numpy as np
 import pytest
 
 from app import franka
-from app.franka import (STALL_PERIODS, STALL_TOL, STREAM_POSE_STEP, STREAM_VELOCITY_STEP,
+from app.franka import (END_SETTLE_S, STALL_TOL, STREAM_POSE_STEP, STREAM_VELOCITY_STEP,
                         FrankaRobot, ImageSource, image_from_message, startup_check)
 from app.perception import Perception
 from app.perception.course import CoursePerception
 from app.robot import BackendError, CameraFrame
 from app.sim.course_emulation import ENCODINGS, camera_info_message, image_message
 from motion import kinematics, panda
+from motion.trajectory import Limits, plan_joint
 from settings.model import Settings
 from tests.test_franka_contract import CONTROL_HZ, FakeClock, RecordingArmController, _line
 
@@ -85,21 +86,102 @@ def test_stream_into_a_void_is_detected_within_a_tenth_of_a_second():
     np.testing.assert_allclose(last[2], 0.0, err_msg="held at rest")
 
 
-def test_lag_within_the_tolerance_is_not_a_stall():
-    """An arm that trails the stream by less than STALL_TOL finishes the trajectory."""
+def test_a_trailing_arm_that_keeps_following_is_not_a_stall():
+    """An arm that trails the stream by a constant lag (beyond the tolerance, but moving with
+    the commands) finishes the trajectory."""
 
     class Trailing(RecordingArmController):
         def safe_set_joint_positions_velocities(self, positions, velocities):
             self.calls.append(("stream",))
             target = np.asarray(positions, float)
             step = target - self.q
-            lag = 0.8 * STALL_TOL
+            lag = 2 * STALL_TOL
             n = np.linalg.norm(step)
             self.q = target - (step / n) * min(lag, n) if n > 0 else target
 
     arm, clock = Trailing(panda.Q_NEUTRAL), FakeClock()
     robot = FrankaRobot(arm, clock, clock.sleep, control_hz=CONTROL_HZ)
     assert robot.execute(_line(panda.Q_NEUTRAL, panda.Q_NEUTRAL + 0.5, 1.0)).ok
+
+
+# -- an arm under impedance control that coasts when its commands are ignored --------------------
+
+IMPEDANCE_TAU_S = 0.14  # [s] the course API emulation's convergence time constant (kp 0.03)
+SLOW = Limits.scaled(0.3, 0.2, 0.2)  # 30 % velocity
+STREAM_HZ = 240.0  # [Hz] the default control rate
+
+
+class CoastingArm(RecordingArmController):
+    """Joint impedance towards the last accepted (q, dq): velocity dq + (q - measured) / TAU,
+    integrated by its clock; from backend time `t_fail` every command is silently ignored, so
+    the arm coasts on the last one's velocity and comes to rest a little past it (what the
+    course API emulation's arm does, by benchmark)."""
+
+    SUBSTEP_S = 1e-3
+
+    def __init__(self, q0, t_fail=None):
+        super().__init__(q0)
+        self.t, self.t_fail = 100.0, t_fail
+        self.q_t, self.dq_t = self.q.copy(), np.zeros(7)
+
+    def __call__(self):  # the clock
+        return self.t
+
+    def sleep(self, seconds):
+        end = self.t + seconds
+        while self.t < end - 1e-12:
+            h = min(self.SUBSTEP_S, end - self.t)
+            self.dq = self.dq_t + (self.q_t - self.q) / IMPEDANCE_TAU_S
+            self.q = self.q + self.dq * h
+            self.t += h
+
+    def safe_set_joint_positions_velocities(self, positions, velocities):
+        self.calls.append(("stream",))
+        if self.t_fail is None or self.t < self.t_fail:
+            self.q_t = np.asarray(positions, float).copy()
+            self.dq_t = np.asarray(velocities, float).copy()
+
+
+def _coasting(t_fail_after=None, phase=None, limits=SLOW):
+    """A robot over a CoastingArm, and a 1-rad-per-joint-ish move; the arm ignores commands
+    from `phase` of the move's duration on (never when None)."""
+    arm = CoastingArm(panda.Q_NEUTRAL)
+    robot = FrankaRobot(arm, arm, arm.sleep, control_hz=STREAM_HZ)
+    q1 = panda.Q_NEUTRAL + np.array([0.8, 0.4, -0.5, 0.6, 0.5, -0.4, 1.0])
+    move = plan_joint(panda.Q_NEUTRAL, q1, limits, 1.0 / STREAM_HZ)
+    if phase is not None:
+        arm.t_fail = arm.t + phase * move.duration
+    return arm, robot, move
+
+
+@pytest.mark.parametrize("phase", [0.05, 0.2, 0.4, 0.6, 0.75])
+def test_a_coasting_arm_whose_commands_are_ignored_is_noticed_within_a_tenth_of_a_second(phase):
+    """At 30 % velocity the ignored arm keeps moving on the last command's velocity; the
+    adapter still raises BackendError within 0.1 s of the first ignored command (a fixed
+    0.03 rad tolerance took 0.10-0.15 s here) and holds the arm."""
+    arm, robot, move = _coasting(phase=phase)
+    with pytest.raises(BackendError, match="stopped following"):
+        robot.execute(move)
+    assert arm.t_fail < arm.t <= arm.t_fail + DETECT_WITHIN_S, arm.t - arm.t_fail
+
+
+@pytest.mark.parametrize("limits", [SLOW, Limits.scaled(1.0, 0.5, 0.1)], ids=["30%", "default"])
+def test_a_coasting_arm_that_follows_is_not_a_stall(limits):
+    """The same impedance arm, its commands accepted, finishes the move at 30 % and at the
+    default limits, and ends within reach of the last sample."""
+    arm, robot, move = _coasting(limits=limits)
+    result = robot.execute(move)
+    assert result.ok, result
+    assert robot.time() <= move.duration + END_SETTLE_S
+
+
+def test_ignored_last_samples_leave_the_end_unreached_and_raise():
+    """Commands ignored over the last 10 % of the move: the arm stops short of the end, and
+    execute raises BackendError instead of reporting success."""
+    arm, robot, move = _coasting(phase=0.9)
+    with pytest.raises(BackendError, match="did not reach"):
+        robot.execute(move)
+    assert arm.t <= arm.t_fail + 0.1 * move.duration + 2 * END_SETTLE_S
 
 
 def test_a_deadline_holds_the_arm_where_it_is():

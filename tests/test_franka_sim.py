@@ -12,7 +12,7 @@ import io
 import numpy as np
 import pytest
 
-from app.franka import STALL_TOL, BackendError
+from app.franka import STALL_LAG_S, STALL_LAG_S2, STALL_TOL, BackendError
 from app.franka_match import CourseEmulation
 from app.perception import Perception
 from app.perception.course import CoursePerception
@@ -29,7 +29,7 @@ SETTLE_S = 0.5  # [s]
 OWN_VS_COURSE_MM = 1.0  # [mm] the two sources' belief of one block (same detector underneath)
 TRUTH_MM = 5.0  # [mm] either belief vs the simulator's ground truth
 LIMITS = Limits.scaled(1.0, 0.5, 0.1)  # the default settings' fractions of the Panda's limits
-LAG_MARGIN = 0.6  # [1] the measured lag stays below this fraction of the stall tolerance
+LAG_MARGIN = 0.75  # [1] the measured lag stays below this fraction of the stall tolerance
 ROUNDED_S = 1e-3  # [s] transition records carry backend time to the millisecond
 
 
@@ -134,12 +134,17 @@ def test_emulated_gripper_clamps_grasps_and_moves(sim, monkeypatch):
 @pytest.mark.timeout(120)
 def test_impedance_lags_measurably_and_within_the_adapters_tolerance(sim):
     """The emulated impedance trails a fast joint move (lag > 0) by well under the adapter's
-    stall tolerance (LAG_MARGIN of it), and settles to 1 mrad within 0.5 s."""
+    stall tolerance at each sample's speed (LAG_MARGIN of it), and settles to 1 mrad within
+    0.5 s."""
     e = _emulation(sim)
     _home(e)
     q1 = panda.Q_NEUTRAL + np.array([0.8, 0.4, -0.5, 0.6, 0.5, -0.4, 1.0])
-    m = emu.measure_tracking(e.arm, plan_joint(_q(e), q1, LIMITS, e.arm.plant.control_dt))
-    assert 1e-3 < m["max_lag_rad"] < LAG_MARGIN * STALL_TOL, m
+    move = plan_joint(_q(e), q1, LIMITS, e.arm.plant.control_dt)
+    m = emu.measure_tracking(e.arm, move)
+    tol = (STALL_TOL + STALL_LAG_S * np.linalg.norm(move.dq, axis=1)
+           + STALL_LAG_S2 * np.linalg.norm(move.ddq, axis=1))
+    ratio = np.asarray(m.pop("lags_rad")) / tol
+    assert m["max_lag_rad"] > 1e-3 and ratio.max() < LAG_MARGIN, (ratio.max(), m)
     assert m["settle_s"] < 0.5, m
     assert e.arm.refusals == []
     _home(e)

@@ -21,9 +21,11 @@ drives the lab's Panda) over these stand-ins for the course's `core.interfaces`:
 Impedance: PyBullet's position motor (a PD on velocity level with velocity feed-forward) at the
 Panda's torque limits with softened gains IMPEDANCE_KP / IMPEDANCE_KD. Its tracking lag, measured
 by `benchmarks/franka_sim_lag.py` (5 random joint moves of about 0.75 s at the default limits,
-240 Hz stream): at most 0.014 rad behind the command by the norm over 7 joints (median 0.008),
-settled to 1 mrad a median 0.13 s after the last sample; PyBullet's default gains (what the
-pybullet backend streams into) in the same run: 0.016 rad, 0.008 rad and 0.004 s.
+240 Hz stream): at most 0.0038 rad from the sample due by the norm over 7 joints (median
+0.0016), settled to 1 mrad a median 0.13 s after the last sample; PyBullet's default gains (what
+the pybullet backend streams into) in the same run: 0.0016 rad, 0.0005 rad and 0.004 s. (The
+velocity feed-forward keeps the arm on the stream while it moves; the soft gain shows in how
+slowly an error decays, 0.14 s, and in the coasting of an arm whose commands are ignored.)
 It is an emulation: a real Panda's impedance controller, its latencies and its hand differ.
 """
 
@@ -357,20 +359,22 @@ def measure_tracking(arm: EmulatedArmController, trajectory, settle_tol: float =
                      settle_max_s: float = 1.0) -> dict[str, float]:
     """Stream `trajectory` (starting at the measured pose) into the emulated impedance control at
     the plant's control rate and measure its lag: the largest and median norm over 7 joints of
-    (command - pose measured one control period later) [rad], and the time after the last
+    (the sample due - the pose measured then, one control period after the previous one) [rad], and the time after the last
     sample until the pose is within settle_tol [rad] (norm) of the end, capped at settle_max_s."""
     plant = arm.plant
     dt = plant.control_dt
     lags = []
+    last = len(trajectory.q) - 1
     for k in range(len(trajectory.q)):
         q, dq = trajectory.q[k], trajectory.dq[k]
         arm.safe_set_joint_positions_velocities(q, dq)
         plant.wait(dt)
-        lags.append(float(np.linalg.norm(q - plant.joint_state().q)))
+        due = trajectory.q[min(k + 1, last)]  # the sample due now (what the adapter compares)
+        lags.append(float(np.linalg.norm(due - plant.joint_state().q)))
     settle = 0.0
     while settle < settle_max_s and np.linalg.norm(
             trajectory.end - plant.joint_state().q) > settle_tol:
         plant.wait(dt)
         settle += dt
-    return {"max_lag_rad": max(lags), "median_lag_rad": float(np.median(lags)),
+    return {"max_lag_rad": max(lags), "median_lag_rad": float(np.median(lags)), "lags_rad": lags,
             "settle_s": settle, "duration_s": trajectory.duration}
