@@ -37,12 +37,14 @@ STREAM_VELOCITY_STEP = 2.0  # [rad/s] the course's threshold: norm over 7 joints
 # the arm moves meanwhile (more on a busy computer), so we keep this fraction of its norms.
 STREAM_MARGIN = 0.8  # [1]
 # The measured pose lags the sample due now (impedance control): in the course API emulation
-# at most 0.0025 rad (norm), at the start of a move (benchmarks/franka_sim_lag.py). A stream
+# at most 0.0038 rad (norm), at the end of a fast move, where the commands barely change
+# (benchmarks/franka_sim_lag.py; tests/test_franka_sim.py checks it stays under 0.75 of the
+# tolerance below). A stream
 # that is ignored leaves the arm on the last accepted command: it coasts on that command's
 # velocity and falls behind the stream only slowly (in the emulation about |dq| t^2 / 0.28 s),
 # so a tolerance of a few hundredths of a rad is reached only after 0.1 s on a 30 % velocity
 # move. The tolerance is a small floor that grows with the commanded speed.
-STALL_TOL = 0.004  # [rad] norm over 7 joints of (sample due now - measured pose), at rest
+STALL_TOL = 0.006  # [rad] norm over 7 joints of (sample due now - measured pose), at rest
 STALL_LAG_S = 0.004  # [s] plus this much of the last command's speed (norm over 7 joints)
 STALL_LAG_S2 = 1e-4  # [s^2] plus this much of the commands' acceleration (norm): the lag of a
 # followed stream is largest where it accelerates (0.0038 rad at 20 rad/s^2 in the emulation)

@@ -87,17 +87,20 @@ def test_stream_into_a_void_is_detected_within_a_tenth_of_a_second():
 
 
 def test_a_trailing_arm_that_keeps_following_is_not_a_stall():
-    """An arm that trails the stream by a constant lag (beyond the tolerance, but moving with
-    the commands) finishes the trajectory."""
+    """An arm that trails a moving stream by a constant lag (beyond the tolerance, but moving
+    with the commands) and reaches a command repeated finishes the trajectory."""
 
     class Trailing(RecordingArmController):
         def safe_set_joint_positions_velocities(self, positions, velocities):
             self.calls.append(("stream",))
             target = np.asarray(positions, float)
             step = target - self.q
-            lag = 2 * STALL_TOL
+            lag = 0.0 if np.array_equal(target, self.calls_target) else 2 * STALL_TOL
             n = np.linalg.norm(step)
             self.q = target - (step / n) * min(lag, n) if n > 0 else target
+            self.calls_target = target
+
+        calls_target = None
 
     arm, clock = Trailing(panda.Q_NEUTRAL), FakeClock()
     robot = FrankaRobot(arm, clock, clock.sleep, control_hz=CONTROL_HZ)

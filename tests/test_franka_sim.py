@@ -141,9 +141,12 @@ def test_impedance_lags_measurably_and_within_the_adapters_tolerance(sim):
     q1 = panda.Q_NEUTRAL + np.array([0.8, 0.4, -0.5, 0.6, 0.5, -0.4, 1.0])
     move = plan_joint(_q(e), q1, LIMITS, e.arm.plant.control_dt)
     m = emu.measure_tracking(e.arm, move)
-    tol = (STALL_TOL + STALL_LAG_S * np.linalg.norm(move.dq, axis=1)
-           + STALL_LAG_S2 * np.linalg.norm(move.ddq, axis=1))
-    ratio = np.asarray(m.pop("lags_rad")) / tol
+    # lags[k]: the pose one period after sample k was sent, against sample k + 1 (due then);
+    # the adapter's tolerance there: sample k's speed, the change to sample k + 1's velocity
+    lags = np.asarray(m.pop("lags_rad"))[:-1]
+    speed = np.linalg.norm(move.dq[:-1], axis=1)
+    accel = np.linalg.norm(np.diff(move.dq, axis=0), axis=1) / move.dt
+    ratio = lags / (STALL_TOL + STALL_LAG_S * speed + STALL_LAG_S2 * accel)
     assert m["max_lag_rad"] > 1e-3 and ratio.max() < LAG_MARGIN, (ratio.max(), m)
     assert m["settle_s"] < 0.5, m
     assert e.arm.refusals == []
