@@ -214,6 +214,28 @@ def test_monitor_counts_arm_contact_and_refuses_limits(world):
     report = robot.safety_report()
     assert report["counts"]["contact"] > before, report
     assert any("link 9 touches cube14_dynamic" in e["detail"] for e in report["events"]), report
+    # a block in hand carried into a block on the turntable knocks it off: a contact; the same
+    # touch off the turntable (on the tower, say) is not (the contact query is scripted here,
+    # the poses are the world's)
+    mon = robot.monitor
+    held, other = world.blocks["cube13_dynamic"].body, world.blocks["cube12_dynamic"].body
+    mon.held_blocks = lambda contacts=None: {held}
+    mon._contacts_of = lambda bodyA: [(0, bodyA, other, -1, -1)] if bodyA == held else []
+    before = robot.safety_report()["counts"]["contact"]
+    T_ring = np.eye(4)
+    T_ring[:3, 3] = (0.2, 0.0, world.arena.turntable_height + world.arena.block_size / 2)
+    world.place_block("cube12_dynamic", T_ring)
+    mon.check_state(robot.time())
+    report = robot.safety_report()
+    assert report["counts"]["contact"] == before + 1, report
+    assert any("the block in hand touches cube12_dynamic" in e["detail"]
+               for e in report["events"]), report
+    T_off = T_ring.copy()
+    T_off[:3, 3] = (0.6, 0.9, 0.5)  # nowhere near the turntable
+    world.place_block("cube12_dynamic", T_off)
+    mon.check_state(robot.time())
+    mon.check_state(robot.time())
+    assert robot.safety_report()["counts"]["contact"] == before + 1
     q = np.tile(robot.joint_state().q, (3, 1))
     q[1:, 3] = panda.Q_MAX[3] + 0.01
     traj = Trajectory(1 / 240, q, np.zeros_like(q), np.zeros_like(q))

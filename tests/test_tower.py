@@ -216,8 +216,9 @@ def test_transit_to_the_tower_passes_above_it(team):
             T_block = ring_block(phi, yaw=0.3)
             T_block[1, 3] *= mirror
             T_block = grasp.normalize_block_pose(T_block)
-            T_pre, T_grasp, T_lift, q_pre = st._reachable(
-                T_block, 0.06, st.offsets.retract_height, st.seed_for(T_block), kinematics.inverse)
+            T_pre, T_grasp, T_lift, q_pre = st._reachable(  # the strategy's own heights
+                T_block, st._param("dynamic_pregrasp_height"), st.dynamic_lift(),
+                st.seed_for(T_block), kinematics.inverse)
             q_lift = kinematics.inverse(T_lift, kinematics.inverse(T_grasp, q_pre))
             place = st.place(bb, "dynamic")  # as DynamicWait plans it: nothing held yet
             q_end = kinematics.inverse(place.T_preplace, place.q_seed)
@@ -265,7 +266,7 @@ def _hand_gap(st, g, others, predict) -> float:
     """[m] least hand clearance of a grasp plan to the other blocks, over pre-grasp, grasp
     and lift, the others where they are at its t_arrive."""
     T_pre, T_lift = grasp.pick_poses(g.T_grasp, st._param("dynamic_pregrasp_height"),
-                                     st.offsets.retract_height)
+                                     st.dynamic_lift())
     return min(hand_clearance(T, predict(n, g.t_arrive), BLOCK)
                for T in (T_pre, g.T_grasp, T_lift) for n in others)
 

@@ -4,7 +4,8 @@ Five kinds: a commanded configuration outside the joint limits (`joint_limit`), 
 of links 4-7, the hand or the fingers below `safety.floor_z` (`floor`), a contact of the arm
 with anything but a block in hand (`contact`; the fingers may touch blocks - that is grasping -
 but nothing else, and not with the hand wide open: a finger bumping a block while the fingers
-are at least BUMP_WIDTH apart pushes it, it does not grasp it), a contact with the other team's robot (`robot`), and a contact, fingers
+are at least BUMP_WIDTH apart pushes it, it does not grasp it; nor may a block in hand touch a
+block on the turntable: carried into it, it knocks it off), a contact with the other team's robot (`robot`), and a contact, fingers
 included, with a block on the other team's platforms or tower (`foreign_block`). A contact
 between the robots counts for the robot that touched: the one whose touching link moves
 faster (both when their speeds are within ROBOT_SPEED_TOL). A lasting condition counts once,
@@ -14,6 +15,7 @@ when it starts.
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -32,6 +34,7 @@ THEIRS = "touched by the other robot"  # a robot-robot contact the other robot m
 # [m] finger width at or above which a finger touching a block is a bump, not a grasp: a centred
 # 50 mm block first touches the fingers at 50 mm, and a release has let go long before this
 BUMP_WIDTH = 0.075
+HELD = "the block in hand"  # the "link" of a contact the held block makes
 ON_PLATFORM_TOL = 0.01  # [m] a block centre this far below a platform's block height is off it
 
 
@@ -67,6 +70,7 @@ class SafetyMonitor:
                                                  physicsClientId=cid)
         self._aabb = functools.partial(pb.getAABB, self.body, physicsClientId=cid)
         self._joint_states = functools.partial(pb.getJointStates, physicsClientId=cid)
+        self._contacts_of = functools.partial(pb.getContactPoints, physicsClientId=cid)
         self._base_pose = functools.partial(pb.getBasePositionAndOrientation, physicsClientId=cid)
 
     def _breach(self, t: float, kind: str, detail: str) -> None:
@@ -151,7 +155,19 @@ class SafetyMonitor:
                 if not self._hand_open():
                     continue
             out.add((link, other, "contact"))
-        return sorted(out)
+        for block in held:  # what the carried block touches on the turntable
+            for c in self._contacts_of(bodyA=block):
+                other = c[2]
+                if other in self._block_bodies and other not in held and self._on_turntable(other):
+                    out.add((HELD, other, "contact"))
+        return sorted(out, key=str)
+
+    def _on_turntable(self, block: int) -> bool:
+        """Whether a block rests on the turntable (its centre over the disk, near its top)."""
+        (x, y, z), _ = self._base_pose(block)
+        a = self.world.arena
+        return math.hypot(x, y) < a.turntable_radius and abs(
+            z - a.turntable_height - a.block_size / 2) < a.block_size / 2
 
     def _hand_open(self) -> bool:
         """Whether the fingers are at least BUMP_WIDTH apart (wide open, not on a block)."""
@@ -182,7 +198,8 @@ class SafetyMonitor:
             active.add(key)
             if key not in self._active and kind != THEIRS:
                 what = self.world.names.get(other, other)
-                self._breach(t, kind, f"link {link} touches {what}")
+                who = link if link == HELD else f"link {link}"
+                self._breach(t, kind, f"{who} touches {what}")
         self._active = active
         return [(link, other) for link, other, kind in contacts if kind != THEIRS]
 

@@ -138,6 +138,10 @@ class SeedStrategy(Strategy):
     def _param(self, key: str) -> float:
         return float(self.settings.strategy.params.get(key, DYNAMIC_PARAMS[key]))
 
+    def dynamic_lift(self) -> float:
+        """[m] how far a turntable block is lifted straight up before the transit."""
+        return self.offsets.retract_height
+
     def _ring_angle(self, xy) -> float:
         """[rad] angle of a point about the turntable centre from the ring point nearest the
         base, in (-pi, pi] (+ counter-clockwise)."""
@@ -202,7 +206,7 @@ class SeedStrategy(Strategy):
         zone = math.radians(self._param("dynamic_zone_deg"))
         step, horizon = self._param("dynamic_step_s"), self._param("dynamic_horizon_s")
         close_lead = self._param("dynamic_close_lead_s")
-        pre_h, lift_h = self._param("dynamic_pregrasp_height"), self.offsets.retract_height
+        pre_h, lift_h = self._param("dynamic_pregrasp_height"), self.dynamic_lift()
         omega = self.settings.arena.turntable_speed
         best = None
         for name in names:

@@ -57,6 +57,10 @@ TOWER_PARAMS = {
     # fingertips about 1 cm above the block's top at a 40 deg lean, and the joint move there
     # dipped into it: blue seed 0's first dynamic block was pushed 2 cm and fell off the tower)
     "dynamic_pregrasp_height": 0.10,
+    # [m] straight up with a turntable block before the transit (the retract's 0.10 m: the
+    # joint move to the tower then dipped 4 cm and swept the held block into the next block
+    # on the ring, off the turntable: red seed 1's missing twelfth block)
+    "dynamic_lift_height": 0.16,
     "dynamic_commit_s": 10.0,  # [s] furthest an intercept may lie beyond the earliest time
     # asked; a later one is not waited for (look again: an unseen block may come sooner)
     "top_follow_max": 0.015,  # [m] a place follows the measured top block when it is this
@@ -194,7 +198,7 @@ class TowerStrategy(SeedStrategy):
         zone = math.radians(self._param("dynamic_zone_deg"))
         cx, cy = self.turntable_xy
         toward = math.atan2(-cy, -cx)
-        pre_h, lift_h = self._param("dynamic_pregrasp_height"), self.offsets.retract_height
+        pre_h, lift_h = self._param("dynamic_pregrasp_height"), self.dynamic_lift()
         margin = self.settings.safety.joint_margin
         ik = lambda T, seed: kinematics.inverse(T, seed, margin=margin)  # noqa: E731
         saved, self.roll = self.roll, lean
@@ -257,13 +261,16 @@ class TowerStrategy(SeedStrategy):
         neighbours = self._neighbours() if self._neighbours is not None else []
         return [g for g in out if self.clears(g, neighbours)]
 
+    def dynamic_lift(self) -> float:
+        return self._param("dynamic_lift_height")
+
     def clears(self, T_grasp: np.ndarray, neighbours: list[np.ndarray]) -> bool:
         """Whether the hand keeps NEIGHBOUR_CLEARANCE from every neighbour (block poses) at
         the grasp's pre-grasp, grasp and lift poses."""
         if not neighbours:
             return True
         T_pre, T_lift = grasp.pick_poses(T_grasp, self._param("dynamic_pregrasp_height"),
-                                         self.offsets.retract_height)
+                                         self.dynamic_lift())
         reach = _HAND_RADIUS + math.sqrt(3) * self.block / 2 + NEIGHBOUR_CLEARANCE
         return all(hand_clearance(T, N, self.block) >= NEIGHBOUR_CLEARANCE
                    for T in (T_pre, T_grasp, T_lift) for N in neighbours
