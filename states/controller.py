@@ -122,6 +122,8 @@ class Controller:
 
     def _on_exception(self, event) -> None:
         err = event.error
+        if not isinstance(err, Exception):  # Ctrl-C, SystemExit, a test's timeout: not the
+            raise err  # robot's failure (transitions hands on BaseException): end the match
         self.bb.now = self.skills.time()
         self.bb.fail(self.model.state, f"{type(err).__name__}: {err}")
         self._pending = "fail"

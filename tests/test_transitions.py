@@ -1090,3 +1090,17 @@ def test_a_block_the_tracker_cannot_predict_does_not_hide_the_others(played):
     intercepted."""
     p = played("an unpredictable block")
     assert "cube8_dynamic" in p.bb.tower_blocks and "cube10_dynamic" not in p.bb.tower_blocks
+
+
+class InterruptedRobot(FakeRobot):
+    """FakeRobot whose first gripper command is interrupted (Ctrl-C while the fingers move)."""
+
+    def gripper(self, *args, **kwargs):
+        raise KeyboardInterrupt
+
+
+def test_an_interrupt_ends_the_match_instead_of_reaching_recover():
+    """transitions hands every BaseException to on_exception; only an Exception is the robot's
+    failure (Recover), Ctrl-C or SystemExit ends the match at once."""
+    with pytest.raises(KeyboardInterrupt):
+        play(robot_cls=InterruptedRobot)
