@@ -164,7 +164,10 @@ def test_ctrl_c_or_sigterm_writes_what_finished(signum, tmp_path):
             "app.match.play = play\n"
             "from app.cli import main\n"
             f"sys.exit(main(['eval', '--seeds', '0:3', '--out', {str(out)!r}]))\n")
-    proc = subprocess.Popen([sys.executable, "-c", code], stderr=subprocess.PIPE, text=True)
+    # Ctrl-C deliverable to the child even where this test runs as a background job (a shell
+    # without job control starts those with SIGINT ignored, and the child would inherit that)
+    proc = subprocess.Popen([sys.executable, "-c", code], stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     line = proc.stderr.readline()  # the first finished row's progress line
     assert line.startswith("eval 1/3"), line
     proc.send_signal(signum)
