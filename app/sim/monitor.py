@@ -5,11 +5,11 @@ of links 4-7, the hand or the fingers below `safety.floor_z` (`floor`), a contac
 with anything but a block in hand (`contact`; the fingers may touch blocks - that is grasping -
 but nothing else, and not with the hand wide open: a finger bumping a block while the fingers
 are at least BUMP_WIDTH apart pushes it, it does not grasp it; nor may a block in hand touch a
-block on the turntable: carried into it, it knocks it off), a contact with the other team's robot (`robot`), and a contact, fingers
-included, with a block on the other team's platforms or tower (`foreign_block`). A contact
-between the robots counts for the robot that touched: the one whose touching link moves
-faster (both when their speeds are within ROBOT_SPEED_TOL). A lasting condition counts once,
-when it starts.
+block on the turntable: carried into it, it knocks it off), a contact with the other team's
+robot (`robot`), and a contact, fingers included, with a block on the other team's platforms
+or tower (`foreign_block`). A contact between the robots counts for the robot that touched:
+the one whose touching link moves faster (both when their speeds are within ROBOT_SPEED_TOL).
+A lasting condition counts once, when it starts.
 """
 
 from __future__ import annotations
@@ -141,6 +141,7 @@ class SafetyMonitor:
         held = self.held_blocks(contacts)
         table = self.world.table
         out = set()
+        hand_open = None  # read once per check, and only when a finger touches a block
         for c in contacts:
             link, other = c[3], c[2]
             if other in self._block_bodies and self._foreign(other):  # held ones too
@@ -152,7 +153,9 @@ class SafetyMonitor:
                 out.add((link, other, "robot" if self._touched_by_us(c) else THEIRS))
                 continue
             if link in FINGER_JOINTS and other in self._block_bodies:
-                if not self._hand_open():
+                if hand_open is None:
+                    hand_open = self._hand_open()
+                if not hand_open:
                     continue
             out.add((link, other, "contact"))
         for block in held:  # what the carried block touches on the turntable
