@@ -8,6 +8,7 @@ block; anything else raises and reaches Recover through the machine's on_excepti
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Any, Callable, Protocol
@@ -30,6 +31,11 @@ INTERCEPT_ROUNDS = 3  # [1] rounds of settling an intercept's timing
 RECOVER_LIFT = 0.05  # [m] Recover first backs straight up this much, when it can
 LOOK_AGAIN_RAISES = (0.05, 0.10)  # [m] higher looks when the block just placed is not seen
 MAX_HELD_RECOVERIES = 2  # [1] Recover tries to place a held block this often before setting it down
+CLOSE_LOOK_FRAMES = 2  # [frames] of a static block's second look, before its final descent
+# [m] 1-sigma of a turntable block's predicted position at the grasp, at most, to reach for it
+# (measured under the hardware profile: 3-sample tracks predicted 7-9 s ahead have 9-12 mm
+# and miss by 5-8 mm; a track last seen 95 s before had 113 mm and the fingers landed on it)
+INTERCEPT_SIGMA_MAX = 0.015
 STALL_RATIO = 0.6  # [1] a turntable measured turning slower than this share of its configured
 # speed (and surely so: by 3 sigma) has stalled (something presses on it)
 
@@ -167,6 +173,40 @@ def _skip(c: Context, err: Exception) -> str:
     return "skip"
 
 
+def _look_close(c: Context) -> None:
+    """A static block seen once more, from close range straight above it (where the strategy
+    asks for it): the grasp is planned again from that look, and the cycle's plans replaced.
+    Nothing changes when the look cannot be reached or does not see the block."""
+    bb, sk, g = c.bb, c.skills, c.cycle.grasp
+    distance = c.strategy.close_look(bb, g)
+    T_ee_camera = getattr(sk.perception, "T_ee_camera", None)  # the mount perception uses
+    seen_before = bb.detections.get(g.name)
+    if not distance or T_ee_camera is None or seen_before is None:
+        return
+    yaw = math.atan2(g.T_grasp[1, 0], g.T_grasp[0, 0])  # the hand turned as it will grasp
+    T_view = calibration.view_pose(seen_before.T_base_block[:3, 3], distance, yaw, 0.0, 0.0,
+                                   T_ee_camera)
+    try:
+        q_view = sk.ik(T_view, c.cycle.q_pregrasp)
+    except PLAN_ERRORS:
+        return  # the scan's estimate it is
+    sk.move_joints(q_view, c.deadline, "close look")
+    sk.wait(calibration.SETTLE_S, c.deadline)
+    seen = [d for _ in range(CLOSE_LOOK_FRAMES) for d in sk.look() if d.name == g.name]
+    record = {"block": g.name, "t": round(sk.time(), 3), "seen": bool(seen)}
+    bb.close_looks.append(record)
+    if not seen:
+        return
+    T = seen[-1].T_base_block.copy()
+    T[:3, 3] = np.mean([d.T_base_block[:3, 3] for d in seen], axis=0)
+    bb.detections[g.name] = detection = dataclasses.replace(seen[-1], T_base_block=T)
+    new = c.strategy.grasp(bb, detection)
+    record["shift_mm"] = round(1000 * float(np.linalg.norm(new.T_grasp[:3, 3]
+                                                           - g.T_grasp[:3, 3])), 2)
+    c.cycle = dataclasses.replace(c.cycle, grasp=new, q_pregrasp=sk.ik(new.T_pregrasp, q_view))
+    bb.grasp = new
+
+
 def approach(c: Context) -> str:
     bb, sk, g = c.bb, c.skills, c.cycle.grasp
     if g.kind == "static" and g.name not in sk.perception.blocks(sk.time()):
@@ -175,6 +215,9 @@ def approach(c: Context) -> str:
         return "lost"
     sk.open(c.deadline)
     try:
+        if g.kind == "static":
+            _look_close(c)
+        g = c.cycle.grasp
         sk.move_joints(sk.ik(g.T_pregrasp, c.cycle.q_pregrasp), c.deadline, "approach")
     except PLAN_ERRORS as err:
         return _skip(c, err)
@@ -391,6 +434,29 @@ def turntable_stalled(c: Context) -> str:
 
 
 def _intercept(c: Context, plan: DynamicPlan, names: list[str]):
+    """(grasp, q_pregrasp) of the earliest intercept the arm can make in time whose block's
+    predicted pose at the grasp is certain to INTERCEPT_SIGMA_MAX (1-sigma), or None.
+
+    A block predicted less surely (a short track extrapolated far ahead, or one not seen for a
+    turn of the table) is not reached for: the hand would come down on it rather than around
+    it. It is watched on until its track is good enough."""
+    names = list(names)
+    while names:
+        found = _earliest_intercept(c, plan, names)
+        if found is None:
+            return None
+        g = found[0]
+        try:
+            _, sigma = c.skills.perception.predict(g.name, g.t_arrive)
+        except (KeyError, ValueError):
+            sigma = math.inf
+        if sigma <= INTERCEPT_SIGMA_MAX:
+            return found
+        names.remove(g.name)
+    return None
+
+
+def _earliest_intercept(c: Context, plan: DynamicPlan, names: list[str]):
     """(grasp, q_pregrasp) of the earliest intercept the arm can make in time, or None.
 
     The earliest time asked of the strategy is now + the move to the pre-grasp + the descent

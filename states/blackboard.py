@@ -67,6 +67,9 @@ class Blackboard:
     cycle_estimate_s: float = 0.0  # [s] planned duration (with margins) of the last cycle started
     stop_reason: str = ""
     calibration: dict | None = None  # the camera mount's self-calibration, once it ran
+    # each static block's second look from close range before its final descent:
+    # {"block", "t" [s], "seen", "shift_mm": how far it moved the grasp point}
+    close_looks: list[dict] = field(default_factory=list)
 
     @property
     def time_left(self) -> float:
@@ -96,6 +99,7 @@ class Blackboard:
             "stop_reason": self.stop_reason,
             "recoveries": self.recoveries,
             "calibration": self.calibration,
+            "close_looks": list(self.close_looks),
             "detections": {
                 name: {
                     "xyz": [round(float(v), 4) for v in d.T_base_block[:3, 3]],

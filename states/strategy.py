@@ -147,6 +147,12 @@ class Strategy(ABC):
         None when no block comes within reach. `ik(T, seed)` raises on unreachable poses."""
         return None
 
+    def close_look(self, bb: Blackboard, plan: GraspPlan) -> float | None:
+        """[m] camera-to-block distance from which to look at a static block once more,
+        straight down at it, before the final descent (the grasp is then planned from that
+        look); None: no second look, the grasp trusts the scan."""
+        return None
+
     def go_dynamic(self, bb: Blackboard) -> bool:
         """Whether to turn to the turntable once no static block is left."""
         s = self.settings

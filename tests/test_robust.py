@@ -1,9 +1,19 @@
 """Closed-loop behaviours over the scripted fakes of test_skills: a block slipping out during
-the lift is grasped again; a stalled turntable is detected and not reached into."""
+the lift is grasped again; a stalled turntable is detected and not reached into; a static block
+is looked at again from close range before the descent; a turntable block predicted unsurely
+is not reached for."""
 
 from __future__ import annotations
 
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from motion import panda
 from settings.model import Settings
+from states import actions
 from states.controller import run_match
 from states.strategies import get_strategy
 from test_machine import STATIC_XY, TURNTABLE_XY, on_tower, ring_block, triggers
@@ -107,3 +117,108 @@ def test_a_stalled_turntable_is_not_reached_into():
     assert dynamic_closes and min(dynamic_closes) > resume, "no grasp while it stood still"
     assert result.stacked["dynamic"] == 1
     assert on_tower(world, "cube8_dynamic", 1)
+
+
+class FarSightedPerception(FakePerception):
+    """Test double: from further than `near` [m] (camera to block) it believes each block
+    `error` [m] off along base x (a scan from afar, a camera mount slightly off); from closer it
+    sees the truth, or nothing with `blind_near`. Has the mount a real perception uses."""
+
+    def __init__(self, world, error=0.014, near=0.25, blind_near=False):
+        super().__init__(world)
+        self.T_ee_camera = panda.T_EE_CAMERA.copy()
+        self.error, self.near, self.blind_near = error, near, blind_near
+        self.near_frames = 0
+
+    def update(self, frame):
+        out = []
+        for d in super().update(frame):
+            near = np.linalg.norm(d.T_base_block[:3, 3] - frame.T_base_camera[:3, 3]) < self.near
+            self.near_frames += near
+            if near and self.blind_near:
+                self.known.pop(d.name, None)
+                continue
+            if not near:
+                T = d.T_base_block.copy()
+                T[0, 3] += self.error
+                d = dataclasses.replace(d, T_base_block=T)
+                self.known[d.name] = d
+            out.append(d)
+        return out
+
+
+def _static_match(strategy: str, perception_kw=None):
+    name = "cube0_static"
+    s = _settings()
+    world = FakeWorld({name: block_pose(*STATIC_XY)})
+    robot = FakeRobot(world)
+    perception = FarSightedPerception(world, **(perception_kw or {}))
+    result = run_match(robot, perception, s, get_strategy(strategy)(s), 240.0)
+    return result, robot, perception, world
+
+
+def test_a_close_look_before_the_descent_corrects_the_grasp():
+    """The scan puts the block 14 mm off (beyond what the fingers catch): `tower` looks again
+    from close range before descending, grasps it at the first close and records the shift;
+    `seed` (no second look) closes on the scan's estimate and misses."""
+    result, robot, perception, world = _static_match("tower")
+    looks = result.blackboard.close_looks
+    assert len(looks) == 1 and looks[0]["seen"] and looks[0]["block"] == "cube0_static"
+    assert looks[0]["shift_mm"] == pytest.approx(14.0, abs=0.5)
+    assert perception.near_frames >= 1
+    assert robot.closes == 1 and result.stacked["static"] == 1 and world.held is None
+
+    result, robot, _, _ = _static_match("seed")
+    assert not result.blackboard.close_looks
+    assert any("missed" in f["reason"] for f in result.failures), result.failures
+
+
+def test_a_close_look_that_sees_nothing_keeps_the_plan():
+    """When the close look does not see the block, the grasp stays the scan's (recorded as
+    unseen): with an exact scan the block is still taken at the first close."""
+    result, robot, _, world = _static_match("tower", {"error": 0.0, "blind_near": True})
+    looks = result.blackboard.close_looks
+    assert looks and not looks[0]["seen"] and "shift_mm" not in looks[0]
+    assert robot.closes == 1 and result.stacked["static"] == 1
+
+
+class AgingPerception(FakePerception):
+    """Test double: a turntable block's predicted position grows 2 mm less certain (1-sigma)
+    per second since it was last seen; nothing is seen in the backend-time window `blind` [s]
+    (the block passes out of view)."""
+
+    def __init__(self, world, blind=(0.0, 0.0)):
+        super().__init__(world)
+        self.blind = blind
+
+    def update(self, frame):
+        if self.blind[0] <= frame.t < self.blind[1]:
+            return []
+        return super().update(frame)
+
+    def predict(self, name, t):
+        T, _ = super().predict(name, t)
+        return T, 0.002 * max(0.0, t - self.known[name].t)
+
+
+def _aging_match(blind):
+    s = _settings(static_only=False, duration=120.0)
+    world = FakeWorld({"cube8_dynamic": ring_block(-120.0)}, turntable_xy=TURNTABLE_XY)
+    result = run_match(FakeRobot(world), AgingPerception(world, blind), s,
+                       get_strategy("seed")(s), 120.0)
+    return [r["t"] for r in result.transitions if r["dest"] == "Dynamic_Grasp_Close"], result
+
+
+def test_a_block_predicted_unsurely_is_not_reached_for(monkeypatch):
+    """Seen only in the first seconds, then out of view until t = 80 s: its prediction 20 s on
+    is 40 mm unsure, so the hand does not come down on it blind (with no limit on the
+    uncertainty it does, at about 23 s); watched all along, the same block is taken."""
+    closes, _ = _aging_match(blind=(3.0, 80.0))
+    assert not [t for t in closes if t < 80.0], closes
+
+    closes, result = _aging_match(blind=(0.0, 0.0))
+    assert closes and result.stacked["dynamic"] == 1
+
+    monkeypatch.setattr(actions, "INTERCEPT_SIGMA_MAX", math.inf)
+    closes, _ = _aging_match(blind=(3.0, 80.0))
+    assert [t for t in closes if t < 80.0], "the test's blind intercept did not arise"

@@ -28,7 +28,7 @@ from motion import grasp, kinematics
 from motion.kinematics import IKError
 from states.blackboard import Blackboard
 from states.strategies.seed import DYNAMIC_PARAMS, SeedStrategy
-from states.strategy import PlacePlan
+from states.strategy import GraspPlan, PlacePlan
 
 # [m] TCP to the lowest point of the hand's collision mesh along TCP z (the Franka hand mesh
 # reaches z = 0.066 in the hand frame; the TCP is at 0.1034)
@@ -63,6 +63,10 @@ TOWER_PARAMS = {
     "dynamic_lift_height": 0.16,
     "dynamic_commit_s": 10.0,  # [s] furthest an intercept may lie beyond the earliest time
     # asked; a later one is not waited for (look again: an unseen block may come sooner)
+    # [m] camera to a static block's centre for a second look straight down at it before the
+    # final descent (the scan sees it from further and at a slant; a neighbour's grasp may
+    # have pushed it since); 0: no second look
+    "static_look_distance": 0.18,
     "top_follow_max": 0.015,  # [m] a place follows the measured top block when it is this
     # close to the column; further off, the tower leans and building upward stops
     "top_follow_gain": 0.5,  # [1] share of the top's offset from the column a place follows:
@@ -367,6 +371,10 @@ class TowerStrategy(SeedStrategy):
             T[:2, 3] += d
             poses.append(T)
         return PlacePlan(plan.tower_xy, *poses, self.seed_for(poses[0]))
+
+    def close_look(self, bb: Blackboard, plan: GraspPlan) -> float | None:
+        d = float(self._tparam("static_look_distance"))
+        return d if d > 0 and plan.kind == "static" else None
 
     def place(self, bb: Blackboard, kind: str) -> PlacePlan:
         return self._over_top(bb, self._place(bb, kind))
