@@ -9,13 +9,14 @@ import math
 import numpy as np
 import pytest
 
-from app.perception import synth
+from app.perception import handeye as handeye_fit, synth
 from app.perception.detect import TagDetector
 from app.perception.handeye import (
     CalibrationError, Prior, View, correction_of, handeye, mount_error, solve_mount,
     with_correction,
 )
 from app.perception.perception import Perception
+from app.tags import tag_id
 from motion import kinematics, panda
 from settings.model import Settings
 from states.calibration import ViewPlan, view_plan, view_poses
@@ -43,7 +44,8 @@ def _blocks(rng: np.random.Generator) -> dict[int, np.ndarray]:
     return out
 
 
-def _views(blocks, T_true, rng, T_believed=panda.T_EE_CAMERA, noise=2.0) -> list[View]:
+def _views(blocks, T_true, rng, T_believed=panda.T_EE_CAMERA, noise=2.0,
+           tag_errors=None) -> list[View]:
     """Views from every reachable pose of PLAN: the image rendered through the true mount,
     the TCP pose from FK (what the robot knows)."""
     det, K = TagDetector(), synth.intrinsics()
@@ -54,7 +56,8 @@ def _views(blocks, T_true, rng, T_believed=panda.T_EE_CAMERA, noise=2.0) -> list
         except kinematics.IKError:
             continue
         T_ee = kinematics.forward(q)
-        tags = tuple(det.corners(synth.render(blocks, T_ee @ T_true, K, noise=noise, rng=rng)))
+        tags = tuple(det.corners(synth.render(blocks, T_ee @ T_true, K, noise=noise, rng=rng,
+                                              tag_errors=tag_errors)))
         if tags:
             views.append(View(T_ee, K, tags))
     return views
@@ -79,6 +82,32 @@ def test_calibration_recovers_a_known_mount_error(translation, rotation_deg):
         f"error {mm:.2f} mm {deg:.3f} deg (was {before[0]:.1f} mm {before[1]:.2f} deg)")
     assert est.residual_px < 1.0
     assert est.views == len(views)
+
+
+def test_tags_glued_off_their_faces_centre_do_not_tilt_the_mount(monkeypatch):
+    """Every tag printed 1 mm off its face's centre and turned 1.5 deg (each its own way, as a
+    hand glues them): the fit's per-tag placements keep the mount within the target; with the
+    placements held at zero, the same views tilt it past 0.5 deg."""
+    rng = np.random.default_rng(2)
+    translation, rotation = CASES[2]
+    T_true = with_correction(panda.T_EE_CAMERA, translation, rotation)
+    blocks = _blocks(rng)
+    errors = {}
+    for b in blocks:
+        for f in range(6):
+            a = rng.uniform(0, 2 * math.pi)
+            errors[tag_id(b, f)] = (0.001 * math.cos(a), 0.001 * math.sin(a),
+                                    math.radians(rng.choice([-1.5, 1.5])))
+    views = _views(blocks, T_true, rng, tag_errors=errors)
+    est = solve_mount(views, panda.T_EE_CAMERA, _priors())
+    mm, deg = mount_error(est.T_ee_camera, T_true)
+    assert mm <= TRANSLATION_TOL_MM and deg <= ROTATION_TOL_DEG, f"{mm:.2f} mm {deg:.3f} deg"
+    assert 0.5 <= est.tag_offset_mm <= 3.0, "the fit found the tags' offsets"
+
+    monkeypatch.setattr(handeye_fit, "TAG_PLACEMENT_M", 1e-7)
+    monkeypatch.setattr(handeye_fit, "TAG_PLACEMENT_RAD", 1e-7)
+    pinned = solve_mount(views, panda.T_EE_CAMERA, _priors())
+    assert mount_error(pinned.T_ee_camera, T_true)[1] > ROTATION_TOL_DEG
 
 
 def test_a_wrong_platform_height_costs_little():

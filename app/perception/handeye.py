@@ -4,10 +4,14 @@ The static blocks stand still while the wrist looks at them from several orienta
 yaws and tilts); each view gives the TCP pose (forward kinematics of the measured joints) and
 the tags in the image. That is the classical AX = XB problem. OpenCV's `cv2.calibrateHandEye`
 (Park's method) gives a first estimate from each block's per-view pose; a joint fit then
-refines the mount (6 DoF) and every block's resting pose (x, y, z, yaw; the face up as seen)
-against all tag corners of all views, by Levenberg-Marquardt on the reprojection error, with
-each block's centre held near a known position by a prior: a static block rests on a platform
-of known height (its z), a placed block was released at a known TCP pose. The wrist's yaw axis
+refines the mount (6 DoF), every block's resting pose (x, y, z, yaw; the face up as seen),
+the tags' apparent scale and each tag's placement on its face (offset and turn: tags are
+printed and glued by hand, to about a millimetre) against all tag corners of all views, by
+Levenberg-Marquardt on the reprojection error, with each block's centre held near a known
+position by a prior: a static block rests on a platform of known height (its z), a placed
+block was released at a known TCP pose. Without the placements, a side tag glued 1 mm off
+tilted the fitted mount by up to 0.8 deg and, through the scale (which only tags on more than
+one face make observable), moved its z by up to 4.4 mm. The wrist's yaw axis
 is vertical, so the views alone observe the mount's z only through the tilts; the height prior
 pins it. Tags fitting far worse than the rest (a spurious detection) are dropped and the fit
 repeated.
@@ -31,6 +35,10 @@ PX_SIGMA = 0.5  # [px] corner noise the reprojection residuals are scaled by
 LM_ITERATIONS = 30  # [1] at most, per fit
 LM_STEP_TOL = 1e-9  # [1] relative cost change that ends a fit
 FD_STEP = 1e-6  # [m or rad] finite-difference step of the Jacobian
+# [m], [rad] 1-sigma of a tag's placement on its face (printed and glued by hand: offset from
+# the face's centre, turned): a prior, so that a tag seen alone does not move its block
+TAG_PLACEMENT_M = 0.001
+TAG_PLACEMENT_RAD = math.radians(1.5)
 OUTLIER_PX = 2.0  # [px] a tag whose RMS corner error exceeds this ...
 OUTLIER_RATIO = 4.0  # [1] ... and this many times the median tag's is dropped
 MIN_VIEWS = 4  # [1] views of one block needed for calibrateHandEye
@@ -71,6 +79,8 @@ class MountEstimate:
     initial: str  # where the fit started: "handeye" (cv2.calibrateHandEye) or "prior"
     std_mm: float = math.nan  # [mm] 1-sigma of the mount translation (largest axis), from the fit
     blocks: dict[int, np.ndarray] = field(default_factory=dict)  # block -> fitted T_base_block
+    tag_scale: float = 0.0  # [1] the tags' apparent size - 1, as fitted
+    tag_offset_mm: float = 0.0  # [mm] largest fitted offset of a tag on its face
 
     def as_dict(self) -> dict:
         """The report's form: translation [m], rotation as roll-pitch-yaw [deg], quality."""
@@ -78,7 +88,8 @@ class MountEstimate:
                 "rpy_deg": [round(v, 3) for v in rpy_deg(self.T_ee_camera[:3, :3])],
                 "residual_px": round(self.residual_px, 3), "views": self.views,
                 "tags": self.tags, "dropped": self.dropped, "initial": self.initial,
-                "std_mm": round(self.std_mm, 3)}
+                "std_mm": round(self.std_mm, 3), "tag_scale": round(self.tag_scale, 5),
+                "tag_offset_mm": round(self.tag_offset_mm, 2)}
 
 
 # -- small rotation helpers ---------------------------------------------------------------
@@ -218,7 +229,11 @@ def handeye(views: list[View], blocks, tag_size: float, block_size: float,
 
 # -- the joint fit ------------------------------------------------------------------------
 class _Problem:
-    """Residuals of the mount and the blocks' resting poses against every kept corner."""
+    """Residuals of the mount, the blocks' resting poses, the tags' apparent scale and each
+    tag's placement on its face against every kept corner, and of the priors.
+
+    Parameters: the mount change (6), per block x, y, z, yaw (4 each), the apparent scale - 1
+    (1), per tag seen its offset on its face dx, dy [m] and turn [rad] (3 each)."""
 
     def __init__(self, views, obs, priors, R0, T0, tag_size, block_size):
         self.views = views
@@ -228,12 +243,35 @@ class _Problem:
         self.T0 = T0  # (4, 4) the mount the fit starts from
         self.model = tag_corners(tag_size)
         self.faces = [T_block_tag(f, block_size) for _, _, f, _ in obs]
+        self.scale_index = 6 + 4 * len(R0)
+        self.tags = sorted({(b, f) for _, b, f, _ in obs})  # the (block index, face)s seen
+        self.tag_of = [self.tags.index((b, f)) for _, b, f, _ in obs]
+        self.size = self.scale_index + 1 + 3 * len(self.tags)
 
-    def corners(self, k: int, scale: float) -> np.ndarray:
-        """(4, 3) observation k's tag corners in the block frame, the tag drawn `scale` times
-        its nominal size (the detector's corners sit slightly in or out of the true ones)."""
+    def drop(self, bad) -> None:
+        """Leave out the observations flagged in `bad` (their tags' parameters stay)."""
+        keep = [not b for b in bad]
+        self.obs = [x for x, k in zip(self.obs, keep) if k]
+        self.faces = [x for x, k in zip(self.faces, keep) if k]
+        self.tag_of = [x for x, k in zip(self.tag_of, keep) if k]
+
+    def tag_param(self, k: int) -> int | None:
+        """The tag whose placement parameter k is, None for the others."""
+        j = k - self.scale_index - 1
+        return j // 3 if j >= 0 else None
+
+    def corners(self, k: int, p) -> np.ndarray:
+        """(4, 3) observation k's tag corners in the block frame: the tag drawn 1 + p's scale
+        times its nominal size (the detector's corners sit slightly in or out of the true
+        ones), offset and turned on its face by its placement parameters."""
+        j = self.scale_index + 1 + 3 * self.tag_of[k]
+        dx, dy, th = p[j: j + 3]
+        c, s = math.cos(th), math.sin(th)
+        M = (1.0 + p[self.scale_index]) * self.model @ np.array([[c, s, 0.0], [-s, c, 0.0],
+                                                                  [0.0, 0.0, 1.0]])
+        M = M + np.array([dx, dy, 0.0])
         T = self.faces[k]
-        return (scale * self.model) @ T[:3, :3].T + T[:3, 3]
+        return M @ T[:3, :3].T + T[:3, 3]
 
     def poses(self, p):
         B = len(self.R0)
@@ -247,19 +285,22 @@ class _Problem:
             blocks.append(T)
         return T_ee_cam, blocks
 
-    def corner_residuals(self, p) -> list[np.ndarray]:
-        """(4, 2) [px] residual per observation."""
+    def corner_residuals(self, p, only=None) -> list[np.ndarray]:
+        """(4, 2) [px] residual per observation (of the observation indices `only`)."""
         T_ee_cam, blocks = self.poses(p)
         T_cam_base = [np.linalg.inv(v.T_base_ee @ T_ee_cam) for v in self.views]
-        scale = 1.0 + p[-1]
         out = []
-        for k, (i, b, _, uv) in enumerate(self.obs):
+        for k in range(len(self.obs)) if only is None else only:
+            i, b, _, uv = self.obs[k]
             T_cx = T_cam_base[i] @ blocks[b]
-            out.append(uv - _project(self.views[i].K, T_cx, self.corners(k, scale)))
+            out.append(uv - _project(self.views[i].K, T_cx, self.corners(k, p)))
         return out
 
     def residuals(self, p) -> np.ndarray:
         r = [np.concatenate([e.ravel() for e in self.corner_residuals(p)]) / PX_SIGMA]
+        placement = p[self.scale_index + 1:].reshape(-1, 3)
+        r.append((placement[:, :2] / TAG_PLACEMENT_M).ravel())
+        r.append(placement[:, 2] / TAG_PLACEMENT_RAD)
         for b, prior in enumerate(self.priors):
             if prior is None:
                 continue
@@ -277,6 +318,34 @@ def _delta(d) -> np.ndarray:
     return T
 
 
+def _jacobian(problem: _Problem, p: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """Forward differences of the residuals. A tag's placement moves only that tag's corner
+    rows and its own prior row, so those columns are differenced over those rows alone."""
+    J = np.zeros((len(r), len(p)))
+    rows_of: dict[int, list[int]] = {}
+    for k, t in enumerate(problem.tag_of):
+        rows_of.setdefault(t, []).append(k)
+    n_corner = 8 * len(problem.obs)
+    n_placement = 3 * len(problem.tags)
+    for k in range(len(p)):
+        q = p.copy()
+        q[k] += FD_STEP
+        t = problem.tag_param(k)
+        if t is None:
+            J[:, k] = (problem.residuals(q) - r) / FD_STEP
+            continue
+        ks = rows_of.get(t, [])
+        if ks:
+            new = np.concatenate([e.ravel() for e in problem.corner_residuals(q, ks)]) / PX_SIGMA
+            rows = np.concatenate([np.arange(8 * i, 8 * i + 8) for i in ks])
+            J[rows, k] = (new - r[rows]) / FD_STEP
+        j = k - problem.scale_index - 1  # its prior row: dx, dy rows first, then the turns
+        row = n_corner + (2 * (j // 3) + j % 3 if j % 3 < 2 else 2 * len(problem.tags) + j // 3)
+        J[row, k] = 1.0 / (TAG_PLACEMENT_M if j % 3 < 2 else TAG_PLACEMENT_RAD)
+        assert row < n_corner + n_placement
+    return J
+
+
 def _lm(problem: _Problem, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Levenberg-Marquardt from p; returns (p, J^T J at the end)."""
     lam = 1e-3
@@ -284,11 +353,7 @@ def _lm(problem: _Problem, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     cost = float(r @ r)
     JtJ = np.eye(len(p))
     for _ in range(LM_ITERATIONS):
-        J = np.empty((len(r), len(p)))
-        for k in range(len(p)):
-            q = p.copy()
-            q[k] += FD_STEP
-            J[:, k] = (problem.residuals(q) - r) / FD_STEP
+        J = _jacobian(problem, p, r)
         JtJ, g = J.T @ J, J.T @ r
         while True:
             step = np.linalg.solve(JtJ + lam * np.diag(np.diag(JtJ) + 1e-12), -g)
@@ -333,7 +398,7 @@ def solve_mount(views: list[View], T_ee_camera_prior: np.ndarray, priors: dict[i
                for i, v in enumerate(used) for t, c in v.tags if block_of(t)[0] in init]
         R0 = np.array([snap_upright(init[b][:3, :3]) for b in keep])
         prob = _Problem(used, obs, [priors[b] for b in keep], R0, T0, tag_size, block_size)
-        p = np.zeros(6 + 4 * len(keep) + 1)  # mount, blocks, the tags' apparent scale - 1
+        p = np.zeros(prob.size)  # mount, blocks, apparent scale - 1, tag placements
         for k, b in enumerate(keep):
             T = init[b]
             M = T[:3, :3] @ R0[k].T  # rot_z(psi) by construction, up to the snap
@@ -354,8 +419,7 @@ def solve_mount(views: list[View], T_ee_camera_prior: np.ndarray, priors: dict[i
         if not bad.any():
             break
         dropped += int(bad.sum())
-        prob.obs = [o for o, b in zip(prob.obs, bad) if not b]
-        prob.faces = [x for x, b in zip(prob.faces, bad) if not b]
+        prob.drop(bad)
         p, JtJ = _lm(prob, p)
     res = prob.corner_residuals(p)
     rms = math.sqrt(float(np.mean([np.mean(np.sum(x**2, axis=1)) for x in res])))
@@ -365,8 +429,11 @@ def solve_mount(views: list[View], T_ee_camera_prior: np.ndarray, priors: dict[i
     except np.linalg.LinAlgError:
         std_mm = math.nan
     T_ee_cam, block_poses = prob.poses(p)
+    placement = p[prob.scale_index + 1:].reshape(-1, 3)
     return MountEstimate(T_ee_cam, rms, len({o[0] for o in prob.obs}), len(prob.obs), dropped,
-                         label, std_mm, {b: block_poses[k] for k, b in enumerate(keep)})
+                         label, std_mm, {b: block_poses[k] for k, b in enumerate(keep)},
+                         float(p[prob.scale_index]),
+                         1000.0 * float(np.max(np.hypot(placement[:, 0], placement[:, 1]))))
 
 
 def _initial_blocks(views, T_ee_camera, blocks, tag_size, block_size) -> dict[int, np.ndarray]:

@@ -79,8 +79,11 @@ def _texture(tag: int) -> np.ndarray:
 def render(blocks: dict[int, np.ndarray], T_base_camera: np.ndarray, K: np.ndarray | None = None,
            size=(WIDTH, HEIGHT), supersample: int = 2, blur_px: float = 0.0,
            noise: float = 0.0, rng: np.random.Generator | None = None,
-           block_size: float = 0.05) -> np.ndarray:
-    """(H, W, 3) uint8 RGB image of the blocks {block: T_base_block} seen from the camera."""
+           block_size: float = 0.05, tag_errors: dict | None = None) -> np.ndarray:
+    """(H, W, 3) uint8 RGB image of the blocks {block: T_base_block} seen from the camera.
+
+    `tag_errors`: {tag id: (dx [m], dy [m], dtheta [rad])}, tags printed off their face's
+    centre as the simulator prints them (app.sim.assets.mounted)."""
     K = intrinsics(*size) if K is None else np.asarray(K, float)
     W, H = size
     s = supersample
@@ -102,6 +105,10 @@ def render(blocks: dict[int, np.ndarray], T_base_camera: np.ndarray, K: np.ndarr
             faces.append((float(np.linalg.norm(T[:3, 3])), tag_id(block, face), T, light))
     for _, tag, T, light in sorted(faces, key=lambda f: -f[0]):
         tex = _texture(tag)
+        if tag_errors and tag in tag_errors:
+            from app.sim.assets import mounted  # the simulator's misprint, for tests
+
+            tex = mounted(tex, *tag_errors[tag], block_size)
         P = tex.shape[0]
         h = block_size / 2
         corners_face = np.array([[-h, h, 0, 1], [h, h, 0, 1], [h, -h, 0, 1], [-h, -h, 0, 1.0]])
