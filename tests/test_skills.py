@@ -553,3 +553,269 @@ def test_timed_line_after_the_deadline_is_refused():
     d = skills.line_duration(robot.q, T1)
     skills.move_line_at(T1, t_end=d - 0.05, deadline=10.0)  # 0.05 s late: within late_tol
     assert robot.executes == 1 and robot.t == pytest.approx(d, abs=TIME_TOL)
+
+
+def test_ik_keeps_the_configured_margin_where_the_plain_solution_would_not():
+    """With a joint margin set, a pose whose nearest solution has the elbow inside the margin
+    band is reached another way, every joint clear of its limit by the margin."""
+    s = Settings()
+    s.safety.joint_margin = 0.05  # [rad]
+    robot = FakeRobot(FakeWorld({}))
+    skills = Skills(robot, FakePerception(robot.world), s.robot, s.safety, s.tolerances)
+    q = np.array(SAFE, dtype=float)
+    q[3] = panda.Q_MAX[3] - s.safety.joint_margin / 2  # elbow within the margin of its limit
+    T = kinematics.forward(q)
+    assert not kinematics.within_limits(kinematics.inverse(T, q), margin=s.safety.joint_margin)
+    q_ik = skills.ik(T, q)
+    assert kinematics.within_limits(q_ik, margin=s.safety.joint_margin)
+    dp, dr = kinematics.pose_error(kinematics.forward(q_ik), T)
+    assert dp <= s.tolerances.ik_position and dr <= s.tolerances.ik_rotation
+
+
+class NowRecordingPerception(FakePerception):
+    """FakePerception that records the `now` each blocks() call is given."""
+
+    def __init__(self, world):
+        super().__init__(world)
+        self.nows: list[float | None] = []
+
+    def blocks(self, now=None):
+        self.nows.append(now)
+        return super().blocks(now)
+
+
+def test_scan_and_watch_ask_perception_at_the_backend_time():
+    """scan and watch ask perception for its blocks as of the backend time after their last
+    frame (perception drops tracks that are stale by then)."""
+    s = Settings()
+    world = FakeWorld({"cube0_static": block_pose(0.55, 0.17)})
+    robot = FakeRobot(world)
+    perception = NowRecordingPerception(world)
+    skills = Skills(robot, perception, s.robot, s.safety, s.tolerances)
+    skills.watch(frames=3, interval_s=0.25, deadline=10.0)
+    skills.scan([SAFE + 0.1], frames=1, deadline=20.0)
+    assert robot.t > 0.5
+    assert perception.nows == [pytest.approx(0.5), pytest.approx(robot.t)]
+
+
+def _timed_line_goal(robot) -> np.ndarray:
+    T1 = kinematics.forward(robot.q)
+    T1[2, 3] -= 0.06
+    return T1
+
+
+def test_timed_line_exactly_late_tol_late_still_runs():
+    """A timed line that can only end exactly late_tol [s] late is still run (only more than
+    late_tol late is refused); its deadline goes to the backend."""
+    skills, robot, _ = _recording_skills()
+    T1 = _timed_line_goal(robot)
+    d = skills.line_duration(robot.q, T1)
+    t_end, late_tol = 3.0, 0.1
+    robot.t = (t_end - d) + late_tol  # the line would start exactly late_tol late
+    skills.move_line_at(T1, t_end=t_end, deadline=10.0, late_tol=late_tol)
+    assert robot.executes == 1 and robot.deadlines == [10.0]
+
+
+def test_a_late_timed_line_says_how_late_by_its_default_name():
+    """The refusal names the motion ("timed line" unless told) and how late it would end."""
+    skills, robot, _ = make_skills(FakeWorld({}))
+    T1 = _timed_line_goal(robot)
+    d = skills.line_duration(robot.q, T1)
+    robot.t = 1.5
+    with pytest.raises(LateError, match=r"^timed line would end 0\.50 s late \(t_end "):
+        skills.move_line_at(T1, t_end=1.0 + d, deadline=10.0)
+    assert robot.executes == 0
+
+
+def test_timed_line_may_end_exactly_at_the_deadline():
+    """A timed line whose end time is the deadline itself runs, ends then, and hands that
+    deadline to the backend."""
+    skills, robot, _ = _recording_skills()
+    T1 = _timed_line_goal(robot)
+    d = skills.line_duration(robot.q, T1)
+    t_end = 1.5 * d  # t_end - d is exact (Sterbenz), so the line ends at t_end to the bit
+    skills.move_line_at(T1, t_end=t_end, deadline=t_end)
+    assert robot.executes == 1 and robot.deadlines == [t_end] and robot.t == t_end
+
+
+def test_a_stopped_timed_line_says_what_stopped():
+    """A timed line the backend stops at its deadline raises SkillError naming the motion."""
+    skills, robot, _ = make_skills(FakeWorld({}), slowdown=3.0)
+    T1 = _timed_line_goal(robot)
+    d = skills.line_duration(robot.q, T1)
+    with pytest.raises(SkillError, match=r"^timed line stopped: deadline"):
+        skills.move_line_at(T1, t_end=d, deadline=1.5 * d)
+    assert robot.executes == 1
+
+
+def test_ik_is_asked_with_the_settings_margin_and_tolerances(monkeypatch):
+    """Skills.ik hands the safety margin and both IK tolerances of the settings to the solver
+    (values off their defaults, so a dropped argument shows); a position tolerance tighter
+    than any float solution can meet makes it fail."""
+    from motion.kinematics import IKError
+
+    s = Settings()
+    s.safety.joint_margin, s.tolerances.ik_position, s.tolerances.ik_rotation = 0.02, 5e-4, 4e-3
+    robot = FakeRobot(FakeWorld({}))
+    skills = Skills(robot, FakePerception(robot.world), s.robot, s.safety, s.tolerances)
+    calls = []
+    inverse = kinematics.inverse
+
+    def spy(target, seed, **kw):
+        calls.append(kw)
+        return inverse(target, seed, **kw)
+
+    monkeypatch.setattr(kinematics, "inverse", spy)
+    T = kinematics.forward(SAFE)
+    T[0, 3] += 0.05
+    skills.ik(T, SAFE)
+    assert calls == [{"margin": 0.02, "pos_tol": 5e-4, "rot_tol": 4e-3}]
+    monkeypatch.setattr(kinematics, "inverse", inverse)
+    s.tolerances.ik_position = 1e-17  # [m] below any float residual
+    with pytest.raises(IKError, match="missed the tolerance"):
+        skills.ik(T, SAFE)
+
+
+class TrajectoryRecordingRobot(FakeRobot):
+    """FakeRobot that keeps every trajectory it is given."""
+
+    def __init__(self, world, **kw):
+        super().__init__(world, **kw)
+        self.trajectories = []
+
+    def execute(self, trajectory, deadline=None, stop_on_contact=False):
+        self.trajectories.append(trajectory)
+        return super().execute(trajectory, deadline, stop_on_contact)
+
+
+def test_durations_are_planned_at_the_control_rate():
+    """joint_duration, line_duration and the moves plan at the settings' control rate: samples
+    one control period apart, durations a whole number of periods, the same as the move's."""
+    s = Settings()
+    s.robot.control_hz = 100.0  # [Hz] not the planner's default 240
+    robot = TrajectoryRecordingRobot(FakeWorld({}))
+    skills = Skills(robot, FakePerception(robot.world), s.robot, s.safety, s.tolerances)
+    goal = robot.q + 0.2
+    d = skills.joint_duration(robot.q, goal)
+    assert d / 0.01 == pytest.approx(round(d / 0.01), abs=1e-6)
+    assert skills.move_joints(goal, deadline=50.0) == pytest.approx(d, rel=1e-12)
+    T = kinematics.forward(robot.q)
+    T[2, 3] -= 0.05
+    d = skills.line_duration(robot.q, T)
+    assert d / 0.01 == pytest.approx(round(d / 0.01), abs=1e-6)
+    assert skills.move_line(T, deadline=50.0) == pytest.approx(d, rel=1e-12)
+    assert [tr.dt for tr in robot.trajectories] == [0.01, 0.01]
+
+
+def test_lines_keep_the_settings_deviation_and_margin():
+    """A straight line is planned to the settings' line deviation (a 5 cm line cannot stay
+    within 1 um of the line) and within the joint margin (a line that needs the elbow inside the
+    margin band is refused, though it plans without the margin)."""
+    s = Settings()
+    s.tolerances.line_deviation = 1e-6  # [m]
+    robot = FakeRobot(FakeWorld({}))
+    skills = Skills(robot, FakePerception(robot.world), s.robot, s.safety, s.tolerances)
+    T = kinematics.forward(robot.q)
+    T[2, 3] -= 0.05
+    with pytest.raises(TrajectoryError, match="deviates"):
+        skills.line_duration(robot.q, T)
+    with pytest.raises(TrajectoryError, match="deviates"):
+        skills.move_line(T, deadline=50.0)
+    assert robot.executes == 0
+
+    q0 = np.array(SAFE, dtype=float)
+    q0[3] = panda.Q_MAX[3] - 0.12  # [rad] elbow clear of the 0.05 rad band
+    q1 = q0.copy()
+    q1[3] = panda.Q_MAX[3] - 0.02  # [rad] inside it
+    T1 = kinematics.forward(q1)
+    for margin, plans in ((0.0, True), (0.05, False)):
+        s = Settings()
+        s.safety.joint_margin = margin
+        robot = FakeRobot(FakeWorld({}), q0=q0)
+        skills = Skills(robot, FakePerception(robot.world), s.robot, s.safety, s.tolerances)
+        if plans:
+            assert skills.move_line(T1, deadline=50.0) > 0.0 and robot.executes == 1
+        else:
+            with pytest.raises(TrajectoryError):
+                skills.move_line(T1, deadline=50.0)
+            assert robot.executes == 0
+
+
+def test_a_line_exactly_the_no_op_tolerance_away_is_moved():
+    """move_line skips only goals closer than NOOP_LINE_TOL; one exactly that far is run."""
+    from states.skills import NOOP_LINE_TOL
+
+    skills, robot, _ = _recording_skills()
+    T0 = kinematics.forward(robot.q)
+    T = T0.copy()
+    T[1, 3] = T0[1, 3] + NOOP_LINE_TOL
+    assert kinematics.pose_error(T0, T)[0] == NOOP_LINE_TOL  # to the bit
+    assert skills.move_line(T, deadline=50.0) > 0.0 and robot.executes == 1
+
+
+def test_a_stopped_line_says_line_by_default():
+    """A straight line the backend stops raises SkillError naming it "line" unless told."""
+    skills, robot, _ = make_skills(FakeWorld({}))
+    T = kinematics.forward(robot.q)
+    T[2, 3] -= 0.05
+    with pytest.raises(SkillError, match=r"^line stopped: deadline at t=0\.05 s$"):
+        skills.move_line(T, deadline=0.05)
+
+
+def test_a_stopped_scan_move_says_so():
+    """A scan whose move to a scan pose the backend stops raises SkillError naming the scan
+    move, before any frame is taken."""
+    world = FakeWorld({"cube0_static": block_pose(0.55, 0.17)})
+    skills, robot, _ = make_skills(world)
+    with pytest.raises(SkillError, match=r"^scan move stopped: deadline at t=0\.05 s$"):
+        skills.scan([SAFE + 0.3], frames=2, deadline=0.05)
+    assert robot.frames == 0
+
+
+def test_a_stopped_joint_move_says_joint_move_by_default():
+    """A joint move the backend stops raises SkillError naming it "joint move" unless told."""
+    skills, robot, _ = make_skills(FakeWorld({}))
+    with pytest.raises(SkillError, match=r"^joint move stopped: deadline at t=0\.05 s$"):
+        skills.move_joints(SAFE + 0.5, deadline=0.05)
+
+
+def test_moves_keep_the_settings_scaled_limits_and_margin():
+    """A joint move is planned within the settings' scaled velocity, acceleration and jerk
+    (time-optimal, so the jerk bound binds: at full jerk the move would be shorter), and a move
+    into the joint-margin band is refused before anything moves."""
+    from motion import trajectory as traj
+
+    s = Settings()
+    robot = TrajectoryRecordingRobot(FakeWorld({}))
+    skills = Skills(robot, FakePerception(robot.world), s.robot, s.safety, s.tolerances)
+    goal = robot.q + 0.3
+    skills.move_joints(goal, deadline=50.0)
+    (tr,) = robot.trajectories
+    rs = s.robot
+    limits = traj.Limits.scaled(rs.velocity_scale, rs.acceleration_scale, rs.jerk_scale)
+    traj.validate(tr, limits, s.safety.floor_z, s.safety.joint_margin)
+    full_jerk = traj.Limits.scaled(rs.velocity_scale, rs.acceleration_scale, 1.0)
+    assert rs.jerk_scale < 1.0
+    assert traj.plan_joint(SAFE, goal, full_jerk, skills.dt).duration < tr.duration
+
+    s.safety.joint_margin = 0.05  # [rad]
+    robot = FakeRobot(FakeWorld({}))
+    skills = Skills(robot, FakePerception(robot.world), s.robot, s.safety, s.tolerances)
+    q1 = robot.q.copy()
+    q1[3] = panda.Q_MAX[3] - 0.02  # [rad] elbow inside the band
+    with pytest.raises(traj.LimitViolation):
+        skills.move_joints(q1, deadline=50.0)
+    assert robot.executes == 0
+
+
+def test_a_joint_goal_exactly_the_no_op_tolerance_away_is_moved_to():
+    """move_joints skips only goals closer than NOOP_JOINT_TOL in every joint."""
+    from states.skills import NOOP_JOINT_TOL
+
+    skills, robot, _ = make_skills(FakeWorld({}))
+    assert robot.q[0] == 0.0
+    goal = robot.q.copy()
+    goal[0] = NOOP_JOINT_TOL  # exactly that far: 0 + tol - 0 == tol
+    assert skills.move_joints(goal, deadline=50.0) > 0.0 and robot.executes == 1
+    goal[0] = 1.5 * NOOP_JOINT_TOL - 1e-12  # closer than the tolerance from the new q
+    assert skills.move_joints(goal, deadline=50.0) == 0.0 and robot.executes == 1
