@@ -735,7 +735,9 @@ def test_lines_keep_the_settings_deviation_and_margin():
         skills = Skills(robot, FakePerception(robot.world), s.robot, s.safety, s.tolerances)
         if plans:
             assert skills.move_line(T1, deadline=50.0) > 0.0 and robot.executes == 1
-        else:
+        else:  # the planner keeps the margin itself: no duration is quoted for such a line
+            with pytest.raises(TrajectoryError, match="joint path jumps"):
+                skills.line_duration(q0, T1)
             with pytest.raises(TrajectoryError):
                 skills.move_line(T1, deadline=50.0)
             assert robot.executes == 0
