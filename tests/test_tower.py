@@ -12,10 +12,11 @@ from settings.model import Settings
 from states.blackboard import Blackboard
 from states.controller import run_match
 from states.strategies import get_strategy
+from states.strategies import tower as tower_module
 from states.strategies.seed import SeedStrategy
 from states.strategies.tower import (
-    HAND_BOX, HAND_CLEARANCE, HAND_REACH, MAX_LEVELS, NEIGHBOUR_CLEARANCE, TowerStrategy,
-    hand_clearance,
+    HAND_BOX, HAND_CLEARANCE, HAND_REACH, MAX_LEVELS, NEIGHBOUR_CLEARANCE, NEIGHBOUR_DWELL_S,
+    TowerStrategy, hand_clearance,
 )
 from test_machine import RING_R, STATIC_XY, TURNTABLE_XY, ring_block
 from test_skills import BLOCK, POS_TOL, FakePerception, FakeRobot, FakeWorld, block_pose
@@ -336,3 +337,37 @@ def test_a_turning_block_stays_clear_of_the_hand_while_the_fingers_close(level):
                 for dt in np.linspace(0.0, CLOSING_S, 4):
                     worst = min(worst, hand_clearance(T_grasp, world.turned(T0, dt), BLOCK))
     assert worst >= CLOSING_GAP, f"level {level}: {1000 * worst:.1f} mm"
+
+
+def _gap_later(st, g, others, predict, dt: float) -> float:
+    """[m] least hand clearance of a grasp plan (pre-grasp, grasp, lift) to the other blocks
+    where they are dt [s] after its t_arrive."""
+    T_pre, T_lift = grasp.pick_poses(g.T_grasp, st._param("dynamic_pregrasp_height"),
+                                     st.dynamic_lift())
+    return min(hand_clearance(T, predict(n, g.t_arrive + dt), BLOCK)
+               for T in (T_pre, g.T_grasp, T_lift) for n in others)
+
+
+def test_the_hand_stays_clear_of_the_next_block_while_it_is_still_down(monkeypatch):
+    """A block 34 degrees upstream of the one grasped comes 12.6 mm nearer every second: clear
+    at the grasp time, it reaches within NEIGHBOUR_CLEARANCE of the hand NEIGHBOUR_DWELL_S
+    later (fingers closing, the grasp checked, the lift) unless the grasp is chosen for both
+    times, as it is."""
+    blocks = {"cube8_dynamic": ring_block(0.0, yaw=0.0),
+              "cube9_dynamic": ring_block(-34.0, yaw=0.3)}
+    world = FakeWorld({}, turntable_xy=TURNTABLE_XY)
+    predict = lambda name, t: world.turned(blocks[name], t)  # noqa: E731 - exact truth
+
+    def chosen():
+        st = strategy()
+        g = st.intercept(blackboard_at(4), sorted(blocks), predict, 1.0, st.safe_pose(),
+                         kinematics.inverse)[0]
+        return st, g, [n for n in blocks if n != g.name]
+
+    st, g, others = chosen()
+    for dt in (0.0, NEIGHBOUR_DWELL_S):
+        assert _gap_later(st, g, others, predict, dt) >= NEIGHBOUR_CLEARANCE, dt
+
+    monkeypatch.setattr(tower_module, "NEIGHBOUR_DWELL_S", 0.0)
+    st, g, others = chosen()
+    assert _gap_later(st, g, others, predict, 2.0) < NEIGHBOUR_CLEARANCE, "the case bites"

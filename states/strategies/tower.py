@@ -37,6 +37,10 @@ HAND_REACH = 0.1034 - 0.066
 # (the finger axis: the hand is 0.2 m long along it), z (the approach axis)
 HAND_BOX = ((-0.032, 0.032), (-0.104, 0.101), (-0.130, -0.037))
 NEIGHBOUR_CLEARANCE = 0.015  # [m] kept between the hand and every other turntable block
+# [s] after the grasp time the hand is still down among the turntable blocks: the fingers close,
+# the grasp is checked, the lift starts (about 1 s), and a loaded controller takes longer (under
+# load red nominal seeds 2, 4 and 7 lifted into the next block upstream, 47 s into the match)
+NEIGHBOUR_DWELL_S = 2.0
 EDGE_SAMPLES = 9  # [1] points per box edge when measuring box-to-box clearance
 HAND_CLEARANCE = 0.012  # [m] kept between a held block's upper edge and the hand
 PLACE_SLACK = 0.01  # [m] a place must also reach this much above its level's height
@@ -341,8 +345,10 @@ class TowerStrategy(SeedStrategy):
             asked.append((name, t))
             return predict(name, t)
 
-        self._neighbours = lambda: [  # the others where they are when this block is asked for
-            predict(other, asked[-1][1]) for other in names
+        self._neighbours = lambda: [  # the others where they are when this block is asked
+            # for, and NEIGHBOUR_DWELL_S later (the hand is still down among them)
+            predict(other, asked[-1][1] + dt)
+            for other in names for dt in (0.0, NEIGHBOUR_DWELL_S)
             if asked and other != asked[-1][0] and other not in bb.tower_blocks]
         try:
             found = super().intercept(bb, names, recorded, t_earliest, q_from, ik)
