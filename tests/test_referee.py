@@ -338,3 +338,61 @@ def test_a_block_touching_the_arm_but_no_finger_is_not_gripped(world):
     assert world.p.getClosestPoints(world.robots["blue"], world.blocks["cube3_static"].body,
                                     referee.TOUCH_GAP), "the block should touch the base"
     assert referee.gripped_blocks(world) == set()
+
+
+@pytest.mark.parametrize("top", [-SURFACE_TOL, SURFACE_TOL])
+def test_a_lowest_corner_exactly_surface_tol_off_still_rests(top):
+    """The resting bound includes SURFACE_TOL itself, above or below the surface (the lowest
+    corner at z = 0 exactly, the platform top at -/+ SURFACE_TOL: the gap is exact)."""
+    goal = Goal(cx=0.5, cy=0.75, top=top, half=0.125, block=0.0625)
+    T = np.eye(4)
+    T[:3, 3] = (0.5, 0.75, goal.block / 2)  # lowest corner at z = 0.03125 - 0.03125 = 0
+    s = judge("blue", goal, {"b_static": T}, {"b_static": "static"}, set(),
+              contacts(("b_static", None)))
+    assert [b.name for b in s.blocks] == ["b_static"]
+
+
+@pytest.mark.parametrize("angle", [math.pi / 4, -math.pi / 4])
+@pytest.mark.parametrize("axis", ["x", "y"])
+def test_a_block_turned_either_way_rests_on_its_lowest_corner(axis, angle):
+    """Turned 45 degrees either way about x or y, a block on its edge rests with its centre
+    H * sqrt(2) above the surface (every corner is considered, whichever way it turned)."""
+    c, s = math.cos(angle), math.sin(angle)
+    R = [[1, 0, 0], [0, c, -s], [0, s, c]] if axis == "x" else [[c, 0, s], [0, 1, 0], [-s, 0, c]]
+    T = pose(z=GOAL.top + H * math.sqrt(2))
+    T[:3, :3] = R
+    assert play({"b_static": T}, [("b_static", None)]).total == round(
+        10 * round(1000 * H * math.sqrt(2))), (axis, angle)
+
+
+def test_after_a_tie_a_single_point_is_enough_for_the_finish_time_to_count():
+    """The finish time breaks a tie for any score above zero."""
+    assert referee.result(_score(1), _score(1), 10.0, 20.0) == "win"
+    assert referee.result(_score(1), _score(1), 20.0, 10.0) == "loss"
+
+
+def test_score_needs_the_physics_contact(world):
+    """score() asks the physics for contact: a block hovering 3.5 mm over the platform (within
+    SURFACE_TOL, beyond TOUCH_GAP) does not rest on it, nor one 10 mm over the block below."""
+    assert referee.TOUCH_GAP < 3.5e-3 < SURFACE_TOL
+    _teleport(world, ["cube0_static"])
+    T = world.block_pose("cube0_static")
+    T[2, 3] += 3.5e-3
+    world.place_block("cube0_static", T)
+    assert referee.score(world, "blue").total == 0
+    _teleport(world, ["cube0_static", "cube1_static"])
+    T = world.block_pose("cube1_static")
+    T[2, 3] += 0.01
+    world.place_block("cube1_static", T)
+    s = referee.score(world, "blue")
+    assert [b.name for b in s.blocks] == ["cube0_static"] and s.team == "blue"
+
+
+def test_score_uses_the_platform_footprint(world):
+    """score(): a block resting on the platform near its edge counts, one whose centre is just
+    past the edge (still touching the platform) does not."""
+    half = world.arena.platform_size / 2
+    for dx, counts in ((half - 0.01, True), (half + 0.005, False)):
+        _teleport(world, ["cube0_static"], dx=dx)
+        s = referee.score(world, "blue")
+        assert ([b.name for b in s.blocks] == ["cube0_static"]) is counts, dx
