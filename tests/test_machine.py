@@ -542,3 +542,14 @@ def test_an_action_outcome_the_table_lacks_goes_to_recover(monkeypatch, outcome)
         assert any("MachineError" in f["reason"] and "held" in f["reason"]
                    for f in result.failures), result.failures
     assert result.stacked["static"] == 1 and result.final_state == "Done"
+
+
+def test_the_machine_is_built_for_mermaid_directly(caplog):
+    """build() asks transitions for its mermaid backend, not for (py)graphviz with a fallback:
+    no import warning is logged, and the graph class is the mermaid one."""
+    import logging
+
+    with caplog.at_level(logging.WARNING, logger="transitions"):
+        m = machine.build()
+    assert not [r for r in caplog.records if "Could not import" in r.getMessage()]
+    assert m.graph_cls.__module__ == "transitions.extensions.diagrams_mermaid"
