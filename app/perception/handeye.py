@@ -247,6 +247,9 @@ class _Problem:
         self.tags = sorted({(b, f) for _, b, f, _ in obs})  # the (block index, face)s seen
         self.tag_of = [self.tags.index((b, f)) for _, b, f, _ in obs]
         self.size = self.scale_index + 1 + 3 * len(self.tags)
+        # each placement parameter's prior sigma, in parameter order (dx, dy, turn per tag)
+        self.placement_sigma = np.tile([TAG_PLACEMENT_M, TAG_PLACEMENT_M, TAG_PLACEMENT_RAD],
+                                       len(self.tags))
 
     def drop(self, bad) -> None:
         """Leave out the observations flagged in `bad` (their tags' parameters stay)."""
@@ -255,10 +258,12 @@ class _Problem:
         self.faces = [x for x, k in zip(self.faces, keep) if k]
         self.tag_of = [x for x, k in zip(self.tag_of, keep) if k]
 
-    def tag_param(self, k: int) -> int | None:
-        """The tag whose placement parameter k is, None for the others."""
-        j = k - self.scale_index - 1
-        return j // 3 if j >= 0 else None
+    def observations_of(self) -> dict[int, list[int]]:
+        """tag index -> the indices of its observations."""
+        out: dict[int, list[int]] = {}
+        for k, t in enumerate(self.tag_of):
+            out.setdefault(t, []).append(k)
+        return out
 
     def corners(self, k: int, p) -> np.ndarray:
         """(4, 3) observation k's tag corners in the block frame: the tag drawn 1 + p's scale
@@ -298,9 +303,7 @@ class _Problem:
 
     def residuals(self, p) -> np.ndarray:
         r = [np.concatenate([e.ravel() for e in self.corner_residuals(p)]) / PX_SIGMA]
-        placement = p[self.scale_index + 1:].reshape(-1, 3)
-        r.append((placement[:, :2] / TAG_PLACEMENT_M).ravel())
-        r.append(placement[:, 2] / TAG_PLACEMENT_RAD)
+        r.append(p[self.scale_index + 1:] / self.placement_sigma)
         for b, prior in enumerate(self.priors):
             if prior is None:
                 continue
@@ -320,29 +323,24 @@ def _delta(d) -> np.ndarray:
 
 def _jacobian(problem: _Problem, p: np.ndarray, r: np.ndarray) -> np.ndarray:
     """Forward differences of the residuals. A tag's placement moves only that tag's corner
-    rows and its own prior row, so those columns are differenced over those rows alone."""
+    rows and its own prior row (the placement priors follow the corners in parameter order),
+    so those columns are differenced over those rows alone."""
     J = np.zeros((len(r), len(p)))
-    rows_of: dict[int, list[int]] = {}
-    for k, t in enumerate(problem.tag_of):
-        rows_of.setdefault(t, []).append(k)
-    n_corner = 8 * len(problem.obs)
-    n_placement = 3 * len(problem.tags)
-    for k in range(len(p)):
+    first = problem.scale_index + 1  # the first placement parameter
+    for k in range(first):
         q = p.copy()
         q[k] += FD_STEP
-        t = problem.tag_param(k)
-        if t is None:
-            J[:, k] = (problem.residuals(q) - r) / FD_STEP
-            continue
-        ks = rows_of.get(t, [])
-        if ks:
+        J[:, k] = (problem.residuals(q) - r) / FD_STEP
+    n_corner = 8 * len(problem.obs)
+    for t, ks in problem.observations_of().items():
+        rows = np.concatenate([np.arange(8 * i, 8 * i + 8) for i in ks])
+        for k in range(first + 3 * t, first + 3 * t + 3):
+            q = p.copy()
+            q[k] += FD_STEP
             new = np.concatenate([e.ravel() for e in problem.corner_residuals(q, ks)]) / PX_SIGMA
-            rows = np.concatenate([np.arange(8 * i, 8 * i + 8) for i in ks])
             J[rows, k] = (new - r[rows]) / FD_STEP
-        j = k - problem.scale_index - 1  # its prior row: dx, dy rows first, then the turns
-        row = n_corner + (2 * (j // 3) + j % 3 if j % 3 < 2 else 2 * len(problem.tags) + j // 3)
-        J[row, k] = 1.0 / (TAG_PLACEMENT_M if j % 3 < 2 else TAG_PLACEMENT_RAD)
-        assert row < n_corner + n_placement
+    j = np.arange(len(problem.placement_sigma))
+    J[n_corner + j, first + j] = 1.0 / problem.placement_sigma  # the priors are linear
     return J
 
 
@@ -429,7 +427,7 @@ def solve_mount(views: list[View], T_ee_camera_prior: np.ndarray, priors: dict[i
     except np.linalg.LinAlgError:
         std_mm = math.nan
     T_ee_cam, block_poses = prob.poses(p)
-    placement = p[prob.scale_index + 1:].reshape(-1, 3)
+    placement = p[prob.scale_index + 1:].reshape(-1, 3)  # dx, dy, turn per tag
     return MountEstimate(T_ee_cam, rms, len({o[0] for o in prob.obs}), len(prob.obs), dropped,
                          label, std_mm, {b: block_poses[k] for k, b in enumerate(keep)},
                          float(p[prob.scale_index]),
