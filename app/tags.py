@@ -9,6 +9,8 @@ corners top-left, top-right, bottom-right, bottom-left at (-s/2, s/2), (s/2, s/2
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 FACES = 6
@@ -77,3 +79,17 @@ def face_image(tag: int, cell_px: int = 40, tag_size: float = 0.03773, face_size
     o = (pixels - inner) // 2
     img[o : o + inner, o : o + inner] = marker
     return img
+
+
+def mounted(face: np.ndarray, dx: float, dy: float, dtheta: float, face_size: float):
+    """A face texture with its tag printed off centre: moved dx along the tag's +x (image
+    right) and dy along +y (image up) [m], turned dtheta [rad] about the tag's +z (counter-
+    clockwise as seen on the face); the face around it stays white."""
+    import cv2
+
+    P = face.shape[0]
+    px_per_m = P / face_size
+    M = cv2.getRotationMatrix2D(((P - 1) / 2, (P - 1) / 2), math.degrees(dtheta), 1.0)
+    M[0, 2] += dx * px_per_m
+    M[1, 2] -= dy * px_per_m
+    return cv2.warpAffine(face, M, (P, P), flags=cv2.INTER_LINEAR, borderValue=255)

@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 
 from app.robot import CameraFrame
-from app.tags import FACES, T_block_tag, face_image, tag_id
+from app.tags import FACES, T_block_tag, face_image, mounted, tag_id
 from app.perception.rotations import rot_z
 
 WIDTH, HEIGHT, HFOV_DEG = 800, 448, 78.0  # the wrist camera (DESIGN section 2)
@@ -83,7 +83,7 @@ def render(blocks: dict[int, np.ndarray], T_base_camera: np.ndarray, K: np.ndarr
     """(H, W, 3) uint8 RGB image of the blocks {block: T_base_block} seen from the camera.
 
     `tag_errors`: {tag id: (dx [m], dy [m], dtheta [rad])}, tags printed off their face's
-    centre as the simulator prints them (app.sim.assets.mounted)."""
+    centre as the simulator prints them (app.tags.mounted)."""
     K = intrinsics(*size) if K is None else np.asarray(K, float)
     W, H = size
     s = supersample
@@ -106,8 +106,6 @@ def render(blocks: dict[int, np.ndarray], T_base_camera: np.ndarray, K: np.ndarr
     for _, tag, T, light in sorted(faces, key=lambda f: -f[0]):
         tex = _texture(tag)
         if tag_errors and tag in tag_errors:
-            from app.sim.assets import mounted  # the simulator's misprint, for tests
-
             tex = mounted(tex, *tag_errors[tag], block_size)
         P = tex.shape[0]
         h = block_size / 2

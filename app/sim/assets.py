@@ -9,7 +9,6 @@ keyed by a hash of everything that shapes them, never into the repository.
 from __future__ import annotations
 
 import hashlib
-import math
 import os
 import tempfile
 from pathlib import Path
@@ -17,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from app import tags
+from app.tags import mounted
 
 ASSET_VERSION = "block-mesh-3"  # bump when the generated files change shape
 CELL_PX = 20  # [px] per tag cell: a face texture of about 212 px
@@ -37,20 +37,6 @@ def block_rgb(block: int) -> tuple[float, float, float]:
 
 
 TagErrors = tuple[tuple[float, float, float], ...]  # per face: dx [m], dy [m], dtheta [rad]
-
-
-def mounted(face: np.ndarray, dx: float, dy: float, dtheta: float, face_size: float):
-    """A face texture with its tag printed off centre: moved dx along the tag's +x (image
-    right) and dy along +y (image up) [m], turned dtheta [rad] about the tag's +z (counter-
-    clockwise as seen on the face); the face around it stays white."""
-    import cv2
-
-    P = face.shape[0]
-    px_per_m = P / face_size
-    M = cv2.getRotationMatrix2D(((P - 1) / 2, (P - 1) / 2), math.degrees(dtheta), 1.0)
-    M[0, 2] += dx * px_per_m
-    M[1, 2] -= dy * px_per_m
-    return cv2.warpAffine(face, M, (P, P), flags=cv2.INTER_LINEAR, borderValue=255)
 
 
 def atlas_image(block: int, tag_size: float, block_size: float,

@@ -380,7 +380,7 @@ class TowerStrategy(SeedStrategy):
 
     def close_look(self, bb: Blackboard, plan: GraspPlan) -> float | None:
         d = float(self._tparam("static_look_distance"))
-        return d if d > 0 and plan.kind == "static" else None
+        return d if d > 0 else None
 
     def place(self, bb: Blackboard, kind: str) -> PlacePlan:
         return self._over_top(bb, self._place(bb, kind))
