@@ -212,17 +212,15 @@ class LocalEngine:
         return True
 
     def _run_here(self, fn: Callable, jobs: Mapping[Key, tuple], on_result: OnResult) -> bool:
-        for key, args in jobs.items():
-            try:
-                outcome = fn(*args)
-            except KeyboardInterrupt:
-                return False
-            except Exception as exc:
-                outcome = TaskError.from_exception(exc)
-            try:
+        try:  # one handler around the whole loop: an interrupt between two jobs is caught too
+            for key, args in jobs.items():
+                try:
+                    outcome = fn(*args)
+                except Exception as exc:
+                    outcome = TaskError.from_exception(exc)
                 on_result(key, outcome)
-            except KeyboardInterrupt:
-                return False
+        except KeyboardInterrupt:
+            return False
         return True
 
     def _close(self, kill: bool) -> None:

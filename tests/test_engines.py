@@ -157,9 +157,13 @@ def test_ctrl_c_or_sigterm_writes_what_finished(signum, tmp_path):
     """A real Ctrl-C (SIGINT), or SIGTERM, to `eval`: exit 130, the finished rows written, the
     rest listed as cancelled."""
     out = tmp_path / "eval.json"
-    code = ("import sys, time, app.match\n"
-            "def play(settings):\n"  # a stand-in for the match: seed 0 at once, others slow
-            "    if settings.seed: time.sleep(120)\n"
+    code = ("import sys, time, signal, faulthandler, app.match\n"
+            "faulthandler.register(signal.SIGUSR1, all_threads=True)\n"  # a hang's stacks
+            # a stand-in for the match: seed 0 at once, the others slow. In short sleeps, as a
+            # match runs in short steps: a signal that lands just before one long sleep starts
+            # is handled only when it ends (CPython checks for signals between bytecodes)
+            "def play(settings):\n"
+            "    for _ in range(1200 if settings.seed else 0): time.sleep(0.1)\n"
             "    return {'seed': settings.seed, 'score': 5}\n"
             "app.match.play = play\n"
             "from app.cli import main\n"
@@ -171,7 +175,15 @@ def test_ctrl_c_or_sigterm_writes_what_finished(signum, tmp_path):
     line = proc.stderr.readline()  # the first finished row's progress line
     assert line.startswith("eval 1/3"), line
     proc.send_signal(signum)
-    assert proc.wait(timeout=60) == cli.EXIT_INTERRUPTED
+    try:
+        rc = proc.wait(timeout=60)
+    except subprocess.TimeoutExpired:  # say where the child hangs, then end it
+        proc.send_signal(signal.SIGUSR1)
+        time.sleep(2.0)
+        proc.kill()
+        pytest.fail(f"eval did not exit within 60 s of signal {signum}; its stacks:\n"
+                    f"{proc.stderr.read()}")
+    assert rc == cli.EXIT_INTERRUPTED
     result = json.loads(out.read_text())
     assert [r["seed"] for r in result["runs"]] == [0]
     assert result["interrupted"] is True and result["cancelled"] == [1, 2]
