@@ -265,8 +265,11 @@ def test_unreachable_choices_say_what_failed():
         g.choose_pick_and_place(_block(*STATIC_XY, 0.225, 0.0), 11, GOAL_XY, panda.Q_NEUTRAL,
                                 families=("top",))
     assert str(err.value) == "top: level 11 unreachable"
-    with pytest.raises(g.GraspError, match="no family given"):
+    with pytest.raises(g.GraspError) as err:
         g.choose_pick_and_place(far, 0, GOAL_XY, panda.Q_NEUTRAL, families=())
+    assert str(err.value) == "no family given"
+    with pytest.raises(g.GraspError, match=r"at \[2\.001 +0\. +0\.225\] is reachable"):
+        g.choose_grasp(_block(2.0014, 0.0, 0.225, 0.0), panda.Q_NEUTRAL)  # to the millimetre
     with pytest.raises(g.GraspError, match=r"no side place at level 3 over \(2\.0, 0\.0\)"):
         g.choose_place(3, (2.0, 0.0), panda.Q_NEUTRAL, family="side")
 
@@ -331,3 +334,214 @@ def test_turntable_grasp_depth_and_block_size_are_used():
     _, place = g.choose_pick_and_place(_block(*STATIC_XY, 0.225, 0.4), 2, GOAL_XY,
                                        panda.Q_NEUTRAL, block=0.04)
     assert place.T_block[2, 3] == pytest.approx(0.2 + 0.02 + 2 * 0.04)
+
+
+def _lean(T) -> float:
+    """[rad] heading, about world z, of a TCP's approach axis projected on the floor."""
+    return math.atan2(T[1, 2], T[0, 2])
+
+
+def _off(a: float, b: float) -> float:
+    """[rad] between two headings, in [0, pi]."""
+    return abs(math.remainder(a - b, 2 * math.pi))
+
+
+def _asked(family, goal_xy=GOAL_XY, yaw=0.2, n=3):
+    """The TCP targets choose_place puts to an IK that reaches none (one per candidate: the
+    first pose of its chain), and the GraspError it then raises."""
+    asked = []
+
+    def ik(T, seed, margin):
+        asked.append(np.array(T, dtype=float))
+        raise kinematics.IKError("unreachable")
+
+    with pytest.raises(g.GraspError, match=f"no {family} place at level {n}"):
+        g.choose_place(n, goal_xy, panda.Q_NEUTRAL, family=family, yaw=yaw, ik=ik)
+    return asked
+
+
+def test_yaw_candidates_use_the_grasp_depth():
+    """grasp_depth moves every top-down candidate's TCP that far below the block centre."""
+    for T in g.grasp_yaw_candidates(_block(0.55, 0.15, 0.225, 0.3), grasp_depth=0.01):
+        np.testing.assert_allclose(T[:3, 3], (0.55, 0.15, 0.215), atol=POS_ATOL)
+
+
+def test_place_pose_defaults():
+    """Without options a place is the block square to the base (yaw 0), held top-down with the
+    TCP x along base x (k = 0), released 4 mm above rest from 10 cm straight above."""
+    T_block, T_place, T_pre = g.place_pose(1, GOAL_XY)
+    np.testing.assert_allclose(T_block[:3, :3], np.eye(3), atol=ROT_ATOL)
+    np.testing.assert_allclose(T_place[:3, :3], np.diag([1.0, -1.0, -1.0]), atol=ROT_ATOL)
+    np.testing.assert_allclose(T_pre[:3, :3], T_place[:3, :3], atol=ROT_ATOL)
+    np.testing.assert_allclose(T_block[:3, 3], (*GOAL_XY, 0.275), atol=POS_ATOL)
+    np.testing.assert_allclose(T_place[:3, 3], (*GOAL_XY, 0.279), atol=POS_ATOL)
+    np.testing.assert_allclose(T_pre[:3, 3], (*GOAL_XY, 0.379), atol=POS_ATOL)
+
+
+def test_choosers_use_the_given_tilt():
+    """The tilted family leans by the tilt it is given (not the default 35 deg) in the place
+    pose, the grasp chooser, the place chooser and the pick-and-place chooser."""
+    tilt = math.radians(20.0)
+    T_block = _block(*STATIC_XY, 0.225, 0.4)
+    _, T_place, _ = g.place_pose(3, GOAL_XY, family="tilted", tilt=tilt)
+    grasp = g.choose_grasp(T_block, panda.Q_NEUTRAL, families=("tilted",), tilt=tilt)
+    place = g.choose_place(3, GOAL_XY, panda.Q_NEUTRAL, family="tilted", tilt=tilt)
+    both = g.choose_pick_and_place(T_block, 3, GOAL_XY, panda.Q_NEUTRAL, families=("tilted",),
+                                   tilt=tilt)
+    for T in (T_place, grasp.T_grasp, place.T_place, both[0].T_grasp, both[1].T_place):
+        assert math.acos(-T[2, 2]) == pytest.approx(tilt)
+
+
+def test_turntable_grasp_leans_away_from_the_given_base():
+    """The lean is chosen from the line base -> block: a block straight ahead of the origin
+    but straight +y of the given base is grasped leaning +y."""
+    T_block = _block(0.3, 0.0, 0.225, 0.0)
+    assert _off(_lean(g.turntable_grasp(T_block, 0.4)), 0.0) == pytest.approx(0.0, abs=1e-9)
+    T = g.turntable_grasp(T_block, 0.4, base_xy=(0.3, -0.5))
+    assert _off(_lean(T), math.pi / 2) == pytest.approx(0.0, abs=1e-9)
+
+
+def test_turntable_grasp_leans_within_45_degrees_of_straight_away():
+    """For any block position and yaw the chosen face pair leans at most 45 deg off the line
+    from the base through the block (the four leans are 90 deg apart)."""
+    rng = np.random.default_rng(11)
+    for _ in range(60):
+        xy, yaw = rng.uniform(-0.8, 0.8, 2), rng.uniform(-math.pi, math.pi)
+        T = g.turntable_grasp(_block(*xy, 0.225, yaw), 0.3)
+        assert _off(_lean(T), math.atan2(xy[1], xy[0])) <= math.pi / 4 + 1e-9, (xy, yaw)
+
+
+def test_place_chooser_tries_each_top_down_yaw_once():
+    """Top-down places try all four face pairs of the block, 90 deg apart."""
+    asked = _asked("top")
+    assert len(asked) == 4
+    headings = sorted(math.atan2(T[1, 0], T[0, 0]) % (2 * math.pi) for T in asked)
+    np.testing.assert_allclose(np.diff(headings), math.pi / 2, atol=1e-9)
+    for T in asked:
+        np.testing.assert_allclose(T[:3, 2], (0, 0, -1), atol=ROT_ATOL)
+
+
+@pytest.mark.parametrize("family", ["tilted", "side"])
+def test_leaning_places_try_each_away_lean_once(family):
+    """Leaning places try exactly the face pairs that lean away from the robot (less than 90
+    deg off the line from the base through the goal), each once: at yaw 0.2 rad over the blue
+    goal (heading -16.7 deg) those are the leans at 0.2 rad and 0.2 rad - 90 deg."""
+    asked = _asked(family)
+    leans = sorted(_lean(T) for T in asked)
+    np.testing.assert_allclose(leans, [0.2 - math.pi / 2, 0.2], atol=1e-9)
+
+
+def test_a_lean_square_to_the_outward_line_is_not_tried():
+    """A goal straight ahead of the base with the block square to it: only the lean straight
+    away is tried; the two at exactly 90 deg do not lean away."""
+    asked = _asked("tilted", goal_xy=(0.56, 0.0), yaw=0.0)
+    assert [round(_lean(T), 9) for T in asked] == [0.0]
+
+
+def test_equal_cost_choices_keep_the_lean_most_directly_away():
+    """When every candidate costs the same (an IK that answers one configuration for any
+    target), the lean nearest straight away from the base wins, for picks and for places."""
+    def ik(T, seed, margin):
+        return panda.Q_NEUTRAL
+
+    out = math.atan2(GOAL_XY[1], GOAL_XY[0])
+    for yaw in (0.2, math.radians(50.0), -1.0, 2.5):
+        place = g.choose_place(3, GOAL_XY, panda.Q_NEUTRAL, family="tilted", yaw=yaw, ik=ik)
+        grasp = g.choose_grasp(_block(*GOAL_XY, 0.225, yaw), panda.Q_NEUTRAL,
+                               families=("tilted",), ik=ik)
+        for T in (place.T_place, grasp.T_grasp):
+            assert _off(_lean(T), out) <= math.pi / 4 + 1e-9, yaw
+
+
+def test_choosers_try_on_after_an_unreachable_candidate():
+    """An IK failure on the first candidate does not end the search: the next one is tried."""
+    def failing_first():
+        calls = []
+
+        def ik(T, seed, margin):
+            calls.append(1)
+            if len(calls) == 1:
+                raise kinematics.IKError("first candidate unreachable")
+            return kinematics.inverse(T, seed, margin=margin)
+        return ik
+
+    place = g.choose_place(1, GOAL_XY, panda.Q_NEUTRAL, ik=failing_first())
+    assert kinematics.pose_error(kinematics.forward(place.q_place), place.T_place)[0] <= IK_POS_TOL
+    grasp = g.choose_grasp(_block(*STATIC_XY, 0.225, 0.4), panda.Q_NEUTRAL, ik=failing_first())
+    assert kinematics.pose_error(kinematics.forward(grasp.q_grasp), grasp.T_grasp)[0] <= IK_POS_TOL
+
+
+def test_place_chooser_follows_the_offsets():
+    """choose_place releases place_clearance above rest, grasp_depth along the approach, from
+    preplace_height back."""
+    offsets = OffsetSettings(grasp_depth=0.005, place_clearance=0.02, preplace_height=0.15)
+    place = g.choose_place(2, GOAL_XY, panda.Q_NEUTRAL, offsets)
+    np.testing.assert_allclose(place.T_block[:3, 3], (*GOAL_XY, 0.325), atol=POS_ATOL)
+    np.testing.assert_allclose(place.T_place[:3, 3], (*GOAL_XY, 0.340), atol=POS_ATOL)
+    np.testing.assert_allclose(place.T_pre[:3, 3], (*GOAL_XY, 0.490), atol=POS_ATOL)
+
+
+def test_pick_and_place_chooser_passes_its_options_on():
+    """Offsets, yaw, platform height, ik and margin reach both the pick and the place."""
+    offsets = OffsetSettings(pregrasp_height=0.07, grasp_depth=0.005, retract_height=0.12,
+                             place_clearance=0.02, preplace_height=0.15)
+    calls = []
+
+    def ik(T, seed, margin):
+        calls.append((np.array(T, dtype=float), margin))
+        return kinematics.inverse(T, seed, margin=margin)
+
+    grasp, place = g.choose_pick_and_place(
+        _block(*STATIC_XY, 0.225, 0.4), 1, GOAL_XY, panda.Q_NEUTRAL, offsets, families=("top",),
+        yaw=0.3, platform_top=0.15, ik=ik, margin=0.03,
+    )  # fmt: skip
+    np.testing.assert_allclose(grasp.T_grasp[:3, 3], (*STATIC_XY, 0.220), atol=POS_ATOL)
+    np.testing.assert_allclose(grasp.T_pre[:3, 3], (*STATIC_XY, 0.290), atol=POS_ATOL)
+    np.testing.assert_allclose(grasp.T_retract[:3, 3], (*STATIC_XY, 0.340), atol=POS_ATOL)
+    np.testing.assert_allclose(place.T_block[:3, 3], (*GOAL_XY, 0.225), atol=POS_ATOL)
+    assert g.block_yaw(place.T_block) == pytest.approx(0.3)
+    np.testing.assert_allclose(place.T_place[:3, 3], (*GOAL_XY, 0.240), atol=POS_ATOL)
+    np.testing.assert_allclose(place.T_pre[:3, 3], (*GOAL_XY, 0.390), atol=POS_ATOL)
+    assert all(m == 0.03 for _, m in calls)
+    assert any(np.allclose(T, place.T_place, atol=POS_ATOL) for T, _ in calls)
+    for q in (grasp.q_pre, grasp.q_grasp, grasp.q_retract, place.q_pre, place.q_place):
+        assert kinematics.within_limits(q, margin=0.03)
+
+
+def test_default_place_yaw_is_square_to_the_base():
+    """Without a yaw the placed block rests square to the base frame."""
+    place = g.choose_place(0, GOAL_XY, panda.Q_NEUTRAL)
+    assert g.block_yaw(place.T_block) == pytest.approx(0.0, abs=1e-12)
+    _, place = g.choose_pick_and_place(_block(*STATIC_XY, 0.225, 0.4), 0, GOAL_XY,
+                                       panda.Q_NEUTRAL)
+    assert g.block_yaw(place.T_block) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_grasp_tcp_and_pick_pose_defaults():
+    """grasp_tcp(T, k) is top-down at the block centre; pick_poses(T) backs off 5 cm along the
+    approach and lifts 10 cm."""
+    T_block = g.normalize_block_pose(_block(0.5, 0.1, 0.225, 0.3))
+    T = g.grasp_tcp(T_block, 0)
+    np.testing.assert_allclose(T[:3, 2], (0, 0, -1), atol=ROT_ATOL)
+    np.testing.assert_allclose(T[:3, 3], (0.5, 0.1, 0.225), atol=POS_ATOL)
+    T_pre, T_retract = g.pick_poses(T)
+    np.testing.assert_allclose(T_pre[:3, 3], (0.5, 0.1, 0.275), atol=POS_ATOL)
+    np.testing.assert_allclose(T_retract[:3, 3], (0.5, 0.1, 0.325), atol=POS_ATOL)
+
+
+def test_pick_poses_of_an_integer_pose_are_not_truncated():
+    """A grasp pose given in whole numbers (an int array) still gets the centimetre offsets."""
+    T_pre, T_retract = g.pick_poses(np.diag([1, -1, -1, 1]), 0.05, 0.1)
+    np.testing.assert_allclose(T_pre[:3, 3], (0, 0, 0.05), atol=POS_ATOL)
+    np.testing.assert_allclose(T_retract[:3, 3], (0, 0, 0.1), atol=POS_ATOL)
+
+
+def test_normalisation_does_not_depend_on_the_block_height():
+    """A cube tipped 40 deg (no axis near vertical) high above the base (1 m, above any axis
+    component) normalises as it does low down, only moved: the position is not an axis."""
+    tip = g._rot_y(math.radians(40.0))
+    for P in _cube_rotations():
+        low = g.normalize_block_pose(_block(0.5, 0.1, 0.2, 0.3, tip @ P))
+        high = g.normalize_block_pose(_block(0.5, 0.1, 1.0, 0.3, tip @ P))
+        np.testing.assert_allclose(high[:3, :3], low[:3, :3], atol=ROT_ATOL)
+        np.testing.assert_allclose(high[:3, 3], (0.5, 0.1, 1.0), atol=POS_ATOL)
