@@ -15,8 +15,8 @@ from states.strategies import get_strategy
 from states.strategies import tower as tower_module
 from states.strategies.seed import SeedStrategy
 from states.strategies.tower import (
-    HAND_BOX, HAND_CLEARANCE, HAND_REACH, MAX_LEVELS, NEIGHBOUR_CLEARANCE, NEIGHBOUR_DWELL_S,
-    TowerStrategy, hand_clearance,
+    FINGER_BOX, HAND_BOX, HAND_CLEARANCE, HAND_REACH, MAX_LEVELS, NEIGHBOUR_CLEARANCE,
+    NEIGHBOUR_DWELL_S, TowerStrategy, hand_clearance, open_hand_clearance,
 )
 from test_machine import RING_R, STATIC_XY, TURNTABLE_XY, ring_block
 from test_skills import BLOCK, POS_TOL, FakePerception, FakeRobot, FakeWorld, block_pose
@@ -309,6 +309,33 @@ def test_hand_clearance_measures_the_gap():
     inside = np.eye(4)
     inside[:3, 3] = (0.0, 0.0, -0.08)
     assert hand_clearance(T_tcp, inside, BLOCK) == 0.0
+
+
+def test_open_hand_clearance_counts_the_fingers():
+    """A cube just past a fingertip, below the hand, is as near as it is to that finger (the
+    hand box alone would put it 2 cm further); one between the open fingers keeps the gap to
+    their inner faces; a neighbour that only a finger would touch fails `clears`."""
+    T_tcp = np.eye(4)
+    tip = np.eye(4)  # 5 mm beyond the tip of the +y finger along the approach
+    tip[:3, 3] = (0.0, sum(FINGER_BOX[1]) / 2, FINGER_BOX[2][1] + 0.005 + BLOCK / 2)
+    assert open_hand_clearance(T_tcp, tip, BLOCK) == pytest.approx(0.005, abs=1e-9)
+    assert hand_clearance(T_tcp, tip, BLOCK) > 0.05
+    mirrored = tip.copy()
+    mirrored[1, 3] *= -1
+    assert open_hand_clearance(T_tcp, mirrored, BLOCK) == pytest.approx(0.005, abs=1e-9)
+    assert open_hand_clearance(T_tcp, np.eye(4), BLOCK) == pytest.approx(
+        FINGER_BOX[1][0] - BLOCK / 2, abs=1e-9)
+    st = TowerStrategy(Settings())
+    T_grasp = np.eye(4)
+    T_grasp[:3, :3] = np.diag([1.0, -1.0, -1.0])  # top-down: the fingertips point down
+    T_grasp[:3, 3] = (0.5, 0.3, 0.3)
+    below_tip = np.eye(4)  # 8 mm under the -y finger's tip (world -z: TCP +z)
+    below_tip[:3, 3] = T_grasp[:3, 3] + (0.0, sum(FINGER_BOX[1]) / 2,
+                                         -(FINGER_BOX[2][1] + 0.008 + BLOCK / 2))
+    assert open_hand_clearance(T_grasp, below_tip, BLOCK) == pytest.approx(0.008, abs=1e-9)
+    assert not st.clears(T_grasp, [below_tip])
+    below_tip[2, 3] -= NEIGHBOUR_CLEARANCE
+    assert st.clears(T_grasp, [below_tip])
 
 
 CLOSING_S = 0.3  # [s] the block keeps turning this long past its planned centring (the close)

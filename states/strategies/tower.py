@@ -36,6 +36,10 @@ HAND_REACH = 0.1034 - 0.066
 # [m] the hand's collision mesh (PyBullet link 8, panda_hand) bounds in the TCP frame: x, y
 # (the finger axis: the hand is 0.2 m long along it), z (the approach axis)
 HAND_BOX = ((-0.032, 0.032), (-0.104, 0.101), (-0.130, -0.037))
+# [m] the open fingers' collision meshes (links 9 and 10, fingers 80 mm apart) in the TCP frame,
+# from PyBullet's AABBs less their collision margin: x, y (one finger; the other mirrored in
+# y), z. The fingertips reach 10 mm beyond the TCP along the approach.
+FINGER_BOX = ((-0.014, 0.014), (0.036, 0.067), (-0.046, 0.010))
 NEIGHBOUR_CLEARANCE = 0.015  # [m] kept between the hand and every other turntable block
 # [s] after the grasp time the hand is still down among the turntable blocks: the fingers close,
 # the grasp is checked, the lift starts (about 1 s), and a loaded controller takes longer (under
@@ -59,8 +63,10 @@ TOWER_PARAMS = {
     "dynamic_watch_inward": 0.10,  # [m] the seed's, further in (reaches further upstream)
     # [m] pre-grasp back along the approach from the grasp (the seed's 0.06 left the open
     # fingertips about 1 cm above the block's top at a 40 deg lean, and the joint move there
-    # dipped into it: blue seed 0's first dynamic block was pushed 2 cm and fell off the tower)
-    "dynamic_pregrasp_height": 0.10,
+    # dipped into it: blue seed 0's first dynamic block was pushed 2 cm and fell off the tower;
+    # at 0.10 the joint move still passed a finger 9 mm from the block coming to the grasp,
+    # and under load into it: red seed 2, 47 s, knocked off the turntable; 0.14: 25 mm)
+    "dynamic_pregrasp_height": 0.14,
     # [m] straight up with a turntable block before the transit (the retract's 0.10 m: the
     # joint move to the tower then dipped 4 cm and swept the held block into the next block
     # on the ring, off the turntable: red seed 1's missing twelfth block)
@@ -102,9 +108,17 @@ def _to_box(P: np.ndarray, lo, hi) -> np.ndarray:
     return np.sqrt(np.sum(d * d, axis=1))
 
 
-_HAND_LO, _HAND_HI = np.array([b[0] for b in HAND_BOX]), np.array([b[1] for b in HAND_BOX])
+def _bounds(box) -> tuple[np.ndarray, np.ndarray]:
+    return np.array([b[0] for b in box]), np.array([b[1] for b in box])
+
+
+_HAND_LO, _HAND_HI = _bounds(HAND_BOX)
 _HAND_EDGES = _box_points(_HAND_LO, _HAND_HI)
 _HAND_RADIUS = float(np.max(np.linalg.norm(_HAND_EDGES, axis=1)))  # [m] from the TCP
+_FINGER_LO, _FINGER_HI = _bounds(FINGER_BOX)
+_FINGERS = [(_FINGER_LO * m, _FINGER_HI * m) for m in (np.ones(3), np.array([1.0, -1.0, 1.0]))]
+_FINGERS = [(np.minimum(lo, hi), np.maximum(lo, hi)) for lo, hi in _FINGERS]  # mirrored in y
+_FINGER_EDGES = [_box_points(lo, hi) for lo, hi in _FINGERS]
 _CUBES: dict[float, np.ndarray] = {}
 
 
@@ -115,18 +129,31 @@ def _cube_points(block: float) -> np.ndarray:
     return _CUBES[block]
 
 
+def _box_gap(T_tcp_block: np.ndarray, lo, hi, edges: np.ndarray, block: float) -> float:
+    """[m] gap between the box [lo, hi] of the TCP frame (edge points `edges`) and a cube of
+    side `block` at T_tcp_block: the least distance of either box's edge points to the other
+    box (0 when they overlap)."""
+    h = block / 2
+    in_tcp = _cube_points(block) @ T_tcp_block[:3, :3].T + T_tcp_block[:3, 3]
+    T_block_tcp = np.linalg.inv(T_tcp_block)
+    in_block = edges @ T_block_tcp[:3, :3].T + T_block_tcp[:3, 3]
+    return float(min(_to_box(in_tcp, lo, hi).min(),
+                     _to_box(in_block, (-h, -h, -h), (h, h, h)).min()))
+
+
 def hand_clearance(T_tcp: np.ndarray, T_block: np.ndarray, block: float) -> float:
     """[m] gap between the hand (HAND_BOX at TCP pose T_tcp) and a cube of side `block` at
-    T_block: the least distance of either box's edge points to the other box (0 when they
-    overlap)."""
-    h = block / 2
-    cube = _cube_points(block)
+    T_block (0 when they overlap)."""
+    return _box_gap(np.linalg.inv(T_tcp) @ T_block, _HAND_LO, _HAND_HI, _HAND_EDGES, block)
+
+
+def open_hand_clearance(T_tcp: np.ndarray, T_block: np.ndarray, block: float) -> float:
+    """[m] gap between the hand with its fingers open (HAND_BOX and both FINGER_BOXes at TCP
+    pose T_tcp) and a cube of side `block` at T_block (0 when they overlap)."""
     T_tcp_block = np.linalg.inv(T_tcp) @ T_block
-    in_tcp = cube @ T_tcp_block[:3, :3].T + T_tcp_block[:3, 3]
-    T_block_tcp = np.linalg.inv(T_tcp_block)
-    in_block = _HAND_EDGES @ T_block_tcp[:3, :3].T + T_block_tcp[:3, 3]
-    return float(min(_to_box(in_tcp, _HAND_LO, _HAND_HI).min(),
-                     _to_box(in_block, (-h, -h, -h), (h, h, h)).min()))
+    return min([_box_gap(T_tcp_block, _HAND_LO, _HAND_HI, _HAND_EDGES, block)]
+               + [_box_gap(T_tcp_block, lo, hi, edges, block)
+                  for (lo, hi), edges in zip(_FINGERS, _FINGER_EDGES)])
 
 
 def corner_reach(lean: float, block: float) -> float:
@@ -273,14 +300,14 @@ class TowerStrategy(SeedStrategy):
         return self._param("dynamic_lift_height")
 
     def clears(self, T_grasp: np.ndarray, neighbours: list[np.ndarray]) -> bool:
-        """Whether the hand keeps NEIGHBOUR_CLEARANCE from every neighbour (block poses) at
-        the grasp's pre-grasp, grasp and lift poses."""
+        """Whether the hand, its fingers open, keeps NEIGHBOUR_CLEARANCE from every neighbour
+        (block poses) at the grasp's pre-grasp, grasp and lift poses."""
         if not neighbours:
             return True
         T_pre, T_lift = grasp.pick_poses(T_grasp, self._param("dynamic_pregrasp_height"),
                                          self.dynamic_lift())
         reach = _HAND_RADIUS + math.sqrt(3) * self.block / 2 + NEIGHBOUR_CLEARANCE
-        return all(hand_clearance(T, N, self.block) >= NEIGHBOUR_CLEARANCE
+        return all(open_hand_clearance(T, N, self.block) >= NEIGHBOUR_CLEARANCE
                    for T in (T_pre, T_grasp, T_lift) for N in neighbours
                    if np.linalg.norm(N[:3, 3] - T[:3, 3]) < reach)  # nearer ones only
 
