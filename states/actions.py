@@ -28,6 +28,11 @@ from states.strategy import DynamicPlan, GraspPlan, PlacePlan, Strategy
 DESCENT_SLACK_S = 1.2
 INTERCEPT_GUESS_S = 0.6  # [s] first guess of the move to a pre-grasp and of the descent
 INTERCEPT_ROUNDS = 3  # [1] rounds of settling an intercept's timing
+# [m] a turntable pre-grasp is entered straight down from this much above it: the joint move
+# there from the watching pose turns the hand into its lean on the way, and its open fingers
+# swept within 9 mm of the block coming to the grasp (red seed 2, charging off) and, on a
+# loaded machine, into it (red seeds 2 and 4, the block knocked over at 46-50 s)
+PREGRASP_RISE = 0.06
 RECOVER_LIFT = 0.05  # [m] Recover first backs straight up this much, when it can
 LOOK_AGAIN_RAISES = (0.05, 0.10)  # [m] higher looks when the block just placed is not seen
 MAX_HELD_RECOVERIES = 2  # [1] Recover tries to place a held block this often before setting it down
@@ -456,6 +461,34 @@ def _intercept(c: Context, plan: DynamicPlan, names: list[str]):
     return None
 
 
+def _above_pregrasp(c: Context, g: GraspPlan, q_pre: np.ndarray) -> np.ndarray | None:
+    """IK of the pose PREGRASP_RISE straight above a turntable grasp's pre-grasp, or None
+    where it is out of reach (the joint move then goes to the pre-grasp itself)."""
+    T = g.T_pregrasp.copy()
+    T[2, 3] += PREGRASP_RISE
+    try:
+        return c.skills.ik(T, q_pre)
+    except PLAN_ERRORS:
+        return None
+
+
+def _pregrasp_duration(c: Context, g: GraspPlan, q_pre, q_above) -> float:
+    """[s] from the measured pose to the pre-grasp, by way of q_above unless it is None."""
+    sk = c.skills
+    if q_above is None:
+        return sk.joint_duration(sk.q(), q_pre)
+    return sk.joint_duration(sk.q(), q_above) + sk.line_duration(q_above, g.T_pregrasp)
+
+
+def _to_pregrasp(c: Context, g: GraspPlan, q_pre, q_above) -> None:
+    sk = c.skills
+    if q_above is None:
+        sk.move_joints(q_pre, c.deadline, "to the pre-grasp")
+        return
+    sk.move_joints(q_above, c.deadline, "above the pre-grasp")
+    sk.move_line(g.T_pregrasp, c.deadline, "to the pre-grasp")
+
+
 def _earliest_intercept(c: Context, plan: DynamicPlan, names: list[str]):
     """(grasp, q_pregrasp) of the earliest intercept the arm can make in time, or None.
 
@@ -473,7 +506,7 @@ def _earliest_intercept(c: Context, plan: DynamicPlan, names: list[str]):
             return None
         g, q_pre = found
         try:
-            move_s = sk.joint_duration(sk.q(), q_pre)
+            move_s = _pregrasp_duration(c, g, q_pre, _above_pregrasp(c, g, q_pre))
             descent_s = sk.line_duration(q_pre, g.T_grasp)
         except PLAN_ERRORS as err:
             _fail(c, f"intercept of {g.name} unplannable: {type(err).__name__}: {err}")
@@ -521,20 +554,22 @@ def dynamic_wait(c: Context) -> str:
             return "stop"
         sk.wait(plan.wait_s, c.deadline)
     grasp, q_pre = found
+    q_above = _above_pregrasp(c, grasp, q_pre)
     try:
         q_grasp = sk.ik(grasp.T_grasp, q_pre)
         q_lift = sk.ik(grasp.T_lift, q_grasp)
-        path = [sk.q(), q_pre, q_grasp, q_lift] + _place_path(c, "dynamic", q_lift)[1:]
+        path = ([sk.q()] + ([] if q_above is None else [q_above]) + [q_pre, q_grasp, q_lift]
+                + _place_path(c, "dynamic", q_lift)[1:])
     except PLAN_ERRORS as err:
         bb.stop_reason = f"dynamic cycle unreachable: {type(err).__name__}: {err}"
         return "stop"
     estimate = _estimate(c, path, grippers=3, extra_s=max(0.0, grasp.t_arrive - sk.time()))
     if not _fits(c, estimate, f"a dynamic cycle on {grasp.name}"):
         return "stop"
-    sk.move_joints(q_pre, c.deadline, "to the pre-grasp")
+    _to_pregrasp(c, grasp, q_pre, q_above)
     descent_s = sk.line_duration(sk.q(), grasp.T_grasp)
     sk.wait_until(grasp.t_arrive - descent_s - DESCENT_SLACK_S, c.deadline)
-    c.cycle = Cycle(grasp, q_pre, estimate)
+    c.cycle = Cycle(grasp, sk.q(), estimate)  # where the line down left the arm
     bb.target, bb.grasp, bb.cycle_estimate_s = grasp.name, grasp, estimate
     return "ok"
 

@@ -63,10 +63,8 @@ TOWER_PARAMS = {
     "dynamic_watch_inward": 0.10,  # [m] the seed's, further in (reaches further upstream)
     # [m] pre-grasp back along the approach from the grasp (the seed's 0.06 left the open
     # fingertips about 1 cm above the block's top at a 40 deg lean, and the joint move there
-    # dipped into it: blue seed 0's first dynamic block was pushed 2 cm and fell off the tower;
-    # at 0.10 the joint move still passed a finger 9 mm from the block coming to the grasp,
-    # and under load into it: red seed 2, 47 s, knocked off the turntable; 0.14: 25 mm)
-    "dynamic_pregrasp_height": 0.14,
+    # dipped into it: blue seed 0's first dynamic block was pushed 2 cm and fell off the tower)
+    "dynamic_pregrasp_height": 0.10,
     # [m] straight up with a turntable block before the transit (the retract's 0.10 m: the
     # joint move to the tower then dipped 4 cm and swept the held block into the next block
     # on the ring, off the turntable: red seed 1's missing twelfth block)
