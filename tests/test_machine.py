@@ -553,3 +553,53 @@ def test_the_machine_is_built_for_mermaid_directly(caplog):
         m = machine.build()
     assert not [r for r in caplog.records if "Could not import" in r.getMessage()]
     assert m.graph_cls.__module__ == "transitions.extensions.diagrams_mermaid"
+
+
+def test_a_backend_clock_that_does_not_start_at_zero():
+    """Backend time need not start at 0: clock_deadline is a backend time (not the settings'
+    duration), elapsed_s runs from the start, every record is stamped with the backend time of
+    its transition to the millisecond, and the blackboard names the team."""
+    s = settings()
+    world = FakeWorld({"cube0_static": block_pose(*STATIC_XY)})
+    robot = FakeRobot(world)
+    robot.t = world.t = 1000.0
+    at = []
+    result = run_match(robot, FakePerception(world), s, get_strategy("seed")(s), 1000.0 + 240.0,
+                       on_transition=lambda rec, stacked: at.append(robot.t))
+    assert result.blackboard.match_end == 1240.0 and result.blackboard.team == "blue"
+    assert result.stacked["static"] == 1 and result.final_state == "Done"
+    assert result.elapsed_s == pytest.approx(robot.t - 1000.0)
+    assert [r["t"] for r in result.transitions] == [round(t, 3) for t in at]
+
+
+def test_the_match_clock_at_the_match_end_and_at_the_end_of_overtime():
+    """Time is up at the match end itself: a phase state holding nothing is ended then (not
+    an instant later), a moment before it still acts; a held block may still be placed until
+    the overtime has passed, and at its end the state fails with the reason recorded."""
+    from states.controller import Controller
+    from states.skills import Skills
+
+    s = settings()
+    world = FakeWorld({})
+    robot = FakeRobot(world)
+    sk = Skills(robot, FakePerception(world), s.robot, s.safety, s.tolerances)
+    strategy = get_strategy("seed")(s)
+    c = Controller(sk, strategy, s, 100.0)
+    c.machine.set_state("Static_Scan")
+    robot.t = 100.0 - 1e-6
+    assert c._clock() is None and c.bb.stop_reason == ""
+    robot.t = 100.0
+    assert c._clock() == "timeup" and c.bb.stop_reason == "match time is up"
+    c.bb.stop_reason = ""
+    c.machine.set_state("Static_Place_Lower")
+    c.bb.holding = "cube0_static"
+    overtime_end = 100.0 + strategy.overtime_s
+    for t in (100.0, overtime_end - 1e-6):
+        robot.t = t
+        assert c._clock() is None, t
+    assert c.bb.failures == [] and c.bb.stop_reason == ""
+    robot.t = overtime_end
+    assert c._clock() == "fail"
+    assert [f.as_dict() for f in c.bb.failures] == [
+        {"t": overtime_end, "state": "Static_Place_Lower",
+         "reason": "overtime passed with a block held"}]

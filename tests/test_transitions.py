@@ -854,6 +854,31 @@ def test_a_failed_set_down_is_recorded_and_the_match_still_ends(played):
     assert p.edges[-1] == ("Recover", "stop", "Done") and p.bb.holding is None
 
 
+@scenario("an error in the retreat after the match end")
+def _():
+    ref = play()
+    end = ref.result.transitions[ref.entered("Static_Grasp_Approach")]["t"] \
+        + ref.bb.cycle_estimate_s  # [s] the cycle just fits when it starts
+    i = ref.executes_at[ref.entered("Static_Place_Retreat")]  # the retreat's first motion
+    return play(duration=end, stalls={i: end - ref.robot.moves[i][0] + 1.0},
+                robot_cls=FaultyRobot, fault_in={"Static_Place_Retreat"}, only={"camera"})
+
+
+def test_recover_after_the_match_end_still_has_the_overtime(played):
+    """Recover entered after the match end with nothing in hand (the retreat's look failed)
+    still has the strategy's overtime for its motions: it backs up, opens and reaches the
+    safe pose without a deadline failure, counts the block it released one block higher, and
+    ends the match."""
+    p = played("an error in the retreat after the match end")
+    i = p.edges.index(("Static_Place_Retreat", "fail", "Recover"))
+    assert p.result.transitions[i]["t"] > p.bb.match_end
+    assert p.failures_in("Recover") == [
+        "tower not seen after placing cube0_static: height assumed one block higher"]
+    assert p.edges[i + 1:] == [("Recover", "stop", "Done")]
+    np.testing.assert_allclose(p.robot.q, SAFE, atol=1e-9)
+    assert p.bb.stacked["static"] == 1 and p.bb.stop_reason == "match time is up"
+
+
 TIMEUP = {  # the state the match clock ends the match in -> the motion that stalls past the
     # end: ("into", X) the last one before X is entered, ("in", X) the first one X makes; and
     # how long before the end that motion ends instead (None: it ends after the end)
