@@ -524,7 +524,8 @@ def test_match_result_and_progress_callback():
 @pytest.mark.parametrize("outcome", [None, "held"])
 def test_an_action_outcome_the_table_lacks_goes_to_recover(monkeypatch, outcome):
     """An action that returns nothing, or a trigger its state does not have, is an error: the
-    state fails to Recover with the reason recorded, and the match goes on."""
+    state fails to Recover and the match goes on. A trigger the state lacks is recorded (the
+    MachineError); no outcome at all is fired as `fail` directly, recording nothing."""
     from states import actions
 
     real_scan = actions.ACTIONS["Scan"]
@@ -541,6 +542,8 @@ def test_an_action_outcome_the_table_lacks_goes_to_recover(monkeypatch, outcome)
     if outcome is not None:
         assert any("MachineError" in f["reason"] and "held" in f["reason"]
                    for f in result.failures), result.failures
+    else:
+        assert not [f for f in result.failures if f["state"] == "Static_Scan"], result.failures
     assert result.stacked["static"] == 1 and result.final_state == "Done"
 
 

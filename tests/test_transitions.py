@@ -879,6 +879,34 @@ def test_recover_after_the_match_end_still_has_the_overtime(played):
     assert p.bb.stacked["static"] == 1 and p.bb.stop_reason == "match time is up"
 
 
+class DropsThenFaults(FaultyRobot):
+    """FaultyRobot that drops the block it holds (the fingers open on nothing) just before its
+    scripted failure: the block lost on the way, then the backend fails."""
+
+    def _fault(self, what: str) -> None:
+        if self.armed and (self.only is None or what in self.only) and self.world.held:
+            self.world.drop()
+            self.width = 0.0
+        super()._fault(what)
+
+
+@scenario("a block lost on the way to the tower, then an error")
+def _():
+    return play(robot_cls=DropsThenFaults, fault_in={"Static_Place_Lower"}, only={"execute"})
+
+
+def test_recover_counts_no_block_it_did_not_release(played):
+    """Recover entered with empty fingers before any release (the block fell on the way down
+    to the tower, then the backend failed) counts nothing on the tower: it opens, goes to the
+    safe pose and re-scans."""
+    p = played("a block lost on the way to the tower, then an error")
+    i = p.edges.index(("Static_Place_Lower", "fail", "Recover"))
+    assert p.edges[i + 1] == ("Recover", "rescan", "Static_Scan")
+    assert p.failures_in("Recover") == []
+    assert p.bb.tower_blocks == [] and p.bb.stacked["static"] == 0
+    assert p.bb.tower_height == 0.0 and p.bb.holding is None
+
+
 TIMEUP = {  # the state the match clock ends the match in -> the motion that stalls past the
     # end: ("into", X) the last one before X is entered, ("in", X) the first one X makes; and
     # how long before the end that motion ends instead (None: it ends after the end)
@@ -989,6 +1017,7 @@ def test_a_loop_without_progress_is_ended_by_the_transition_guard(played):
                                 ("Static_Grasp_Approach", "lost", "Static_Scan")}
     assert p.bb.stop_reason == "transition limit reached"
     assert p.result.failures[-1]["reason"] == f"gave up after {TICK_LIMIT} transitions"
+    assert p.result.failures[-1]["state"] == p.result.final_state == p.edges[-1][2]
     assert p.robot.closes == 0
 
 
