@@ -10,6 +10,7 @@ from __future__ import annotations
 import copy
 import math
 import os
+import re
 from collections import deque
 from pathlib import Path
 
@@ -265,7 +266,8 @@ def test_no_cycle_starts_without_time_to_finish():
     """With too little match time for one cycle, Scan stops the match and nothing is grasped."""
     result, world, robot = play({"cube0_static": block_pose(*STATIC_XY)}, duration=4.0)
     assert robot.closes == 0
-    assert "no time" in result.blackboard.stop_reason
+    assert re.fullmatch(r"no time for a cycle on cube0_static: needs \d+\.\d s, \d+\.\d s left",
+                        result.blackboard.stop_reason), result.blackboard.stop_reason
     assert ("Static_Scan", "Done", "stop") in triggers(result)
 
 
@@ -361,6 +363,7 @@ def test_no_dynamic_cycle_starts_without_time_to_finish():
     result, world, robot = play_dynamic(blocks, duration=t_wait + 8.0)
     assert robot.closes == 1, "only the static block should be grasped"
     assert "no time for a dynamic cycle" in result.blackboard.stop_reason
+    assert triggers(result)[-1] == ("Dynamic_DynamicWait", "Done", "stop")
     assert result.stacked == {"static": 1, "dynamic": 0} and world.held is None
 
 

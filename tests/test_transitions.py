@@ -378,6 +378,7 @@ def test_a_static_miss_opens_backs_up_and_rescans(played):
     assert p.perception.forgotten_names[0] == "cube0_static", "a missed block is looked for anew"
     assert p.bb.attempts["cube0_static"] == 2 and p.bb.stacked["static"] == 1
     assert p.perception.updates >= 4, "Scan should have looked again after the miss"
+    assert p.frames_at[i + 1] > p.frames_at[i], "the Scan after the miss takes new frames"
     assert p.on_tower("cube0_static", 0)
 
 
@@ -905,6 +906,77 @@ def test_recover_counts_no_block_it_did_not_release(played):
     assert p.failures_in("Recover") == []
     assert p.bb.tower_blocks == [] and p.bb.stacked["static"] == 0
     assert p.bb.tower_height == 0.0 and p.bb.holding is None
+
+
+class BlindRetreatThenDrops(DropsThenFaults):
+    """The first retreat's look fails (Recover counts that block itself); in the next cycle the
+    block falls on the way down to the tower and the backend fails."""
+
+    def on_transition(self, record: dict, stacked: dict) -> None:
+        if record["dest"] == "Static_Place_Retreat" and self.faults == 0:
+            self.armed, self.only = True, {"camera"}
+        elif record["dest"] == "Static_Place_Lower" and self.faults == 1:
+            self.armed, self.only = True, {"execute"}
+
+
+@scenario("a blind retreat, then a block lost on the way to the tower")
+def _():
+    return play(TWO_STATIC, robot_cls=BlindRetreatThenDrops)
+
+
+def test_recover_counts_a_released_block_once(played):
+    """Recover counts a block released on the tower whose Retreat never looked, once: when it
+    is entered again with empty fingers before the next release (that block fell on the way),
+    it counts nothing more and re-scans."""
+    p = played("a blind retreat, then a block lost on the way to the tower")
+    i = p.edges.index(("Static_Place_Lower", "fail", "Recover"))
+    assert p.edges[i + 1] == ("Recover", "rescan", "Static_Scan")
+    first = p.bb.tower_blocks[0]
+    assert p.failures_in("Recover") == [
+        f"tower not seen after placing {first}: height assumed one block higher"]
+    assert p.bb.stacked["static"] == 1 and len(p.bb.tower_blocks) == 1
+
+
+@scenario("dynamic release stuck again and again")
+def _():
+    return play(WITH_DYNAMIC, dynamic=True, stuck={1, 2, 3}, dynamic_count=1)
+
+
+def test_a_dynamic_block_set_down_over_the_tower_is_carried_off(played):
+    """A turntable block the fingers cannot let go of is set down where it is after the retries,
+    over the tower: it cannot come round on the turntable again, so it is carried off, and
+    with it the arena's one turntable block: the match stops at once."""
+    p = played("dynamic release stuck again and again")
+    assert "set cube8_dynamic down where it was (could not place it)" in p.failures_in("Recover")
+    assert p.bb.carried_off == {"cube8_dynamic"}
+    i = p.edges.index(("Recover", "wait", "Dynamic_DynamicWait"))
+    assert p.edges[i + 1:] == [("Dynamic_DynamicWait", "stop", "Done")]
+    assert p.bb.stop_reason == "all 1 turntable blocks are carried off"
+
+
+class SlowFromTheRetreat(FakeRobot):
+    """FakeRobot whose motions take 50 times their planned time from the first Retreat on."""
+
+    def on_transition(self, record: dict, stacked: dict) -> None:
+        if record["dest"] == "Static_Place_Retreat":
+            self.slowdown = 50.0
+
+
+@scenario("retreat over its budget")
+def _():
+    return play(robot_cls=SlowFromTheRetreat)
+
+
+def test_a_slow_retreat_stops_at_its_budget(played):
+    """The retreat from the tower is bounded by Retreat's budget too: a slow one stops there
+    and says so (the block is already released: Recover counts it and re-scans)."""
+    p = played("retreat over its budget")
+    budget = get_strategy("seed")(Settings(team="blue")).budget("Place_Retreat")
+    t_in = p.result.transitions[p.entered("Static_Place_Retreat")]["t"]
+    fail = next(f for f in p.result.failures if f["state"] == "Static_Place_Retreat")
+    assert fail["reason"].startswith("SkillError: retreat stopped: deadline"), fail
+    assert fail["t"] == pytest.approx(t_in + budget, abs=1e-3)
+    assert p.after(("Static_Place_Retreat", "fail", "Recover"))[1] == "rescan"
 
 
 TIMEUP = {  # the state the match clock ends the match in -> the motion that stalls past the
