@@ -88,6 +88,9 @@ def ray_engine():
 
 
 @pytest.mark.slow
+# a hang guard, not a timing: Ray's start and two matches took over 300 s with the 2 cores shared
+# by two simulation evals and a mutation run (CI of b471f27); alone they take about 60 s
+@pytest.mark.timeout(900)
 def test_ray_rows_equal_the_local_engines_rows(ray_engine, monkeypatch):
     """Two short matches as Ray tasks give the local engine's rows (but wall time), without
     compute charging; the progress shows each Ray row as it comes; the engine says where it
