@@ -439,7 +439,7 @@ def turntable_stalled(c: Context) -> str:
 
 
 def _intercept(c: Context, plan: DynamicPlan, names: list[str]):
-    """(grasp, q_pregrasp) of the earliest intercept the arm can make in time whose block's
+    """(grasp, q_pregrasp, q_above) of the earliest intercept the arm can make in time whose block's
     predicted pose at the grasp is certain to INTERCEPT_SIGMA_MAX (1-sigma), or None.
 
     A block predicted less surely (a short track extrapolated far ahead, or one not seen for a
@@ -490,7 +490,8 @@ def _to_pregrasp(c: Context, g: GraspPlan, q_pre, q_above) -> None:
 
 
 def _earliest_intercept(c: Context, plan: DynamicPlan, names: list[str]):
-    """(grasp, q_pregrasp) of the earliest intercept the arm can make in time, or None.
+    """(grasp, q_pregrasp, q_above) of the earliest intercept the arm can make in time, or
+    None; q_above: IK of the pose the pre-grasp is entered from (None: entered directly).
 
     The earliest time asked of the strategy is now + the move to the pre-grasp + the descent
     + the hand-over slack + the plan's lead; the move and descent durations are those of the
@@ -505,15 +506,16 @@ def _earliest_intercept(c: Context, plan: DynamicPlan, names: list[str]):
         if found is None:
             return None
         g, q_pre = found
+        q_above = _above_pregrasp(c, g, q_pre)
         try:
-            move_s = _pregrasp_duration(c, g, q_pre, _above_pregrasp(c, g, q_pre))
+            move_s = _pregrasp_duration(c, g, q_pre, q_above)
             descent_s = sk.line_duration(q_pre, g.T_grasp)
         except PLAN_ERRORS as err:
             _fail(c, f"intercept of {g.name} unplannable: {type(err).__name__}: {err}")
             return None
         need = sk.time() + move_s + descent_s + DESCENT_SLACK_S + plan.lead_s / 2
         if g.t_arrive >= need:
-            return g, q_pre
+            return g, q_pre, q_above
     return None
 
 
@@ -553,8 +555,7 @@ def dynamic_wait(c: Context) -> str:
             bb.stop_reason = "no dynamic block comes within reach"
             return "stop"
         sk.wait(plan.wait_s, c.deadline)
-    grasp, q_pre = found
-    q_above = _above_pregrasp(c, grasp, q_pre)
+    grasp, q_pre, q_above = found
     try:
         q_grasp = sk.ik(grasp.T_grasp, q_pre)
         q_lift = sk.ik(grasp.T_lift, q_grasp)

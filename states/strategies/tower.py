@@ -106,17 +106,17 @@ def _to_box(P: np.ndarray, lo, hi) -> np.ndarray:
     return np.sqrt(np.sum(d * d, axis=1))
 
 
-def _bounds(box) -> tuple[np.ndarray, np.ndarray]:
-    return np.array([b[0] for b in box]), np.array([b[1] for b in box])
+def _solid(box) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(lo, hi, edge points) of a box given as ((x0, x1), (y0, y1), (z0, z1))."""
+    lo, hi = np.array([b[0] for b in box]), np.array([b[1] for b in box])
+    return lo, hi, _box_points(lo, hi)
 
 
-_HAND_LO, _HAND_HI = _bounds(HAND_BOX)
-_HAND_EDGES = _box_points(_HAND_LO, _HAND_HI)
+_HAND = _solid(HAND_BOX)
+_HAND_LO, _HAND_HI, _HAND_EDGES = _HAND
 _HAND_RADIUS = float(np.max(np.linalg.norm(_HAND_EDGES, axis=1)))  # [m] from the TCP
-_FINGER_LO, _FINGER_HI = _bounds(FINGER_BOX)
-_FINGERS = [(_FINGER_LO * m, _FINGER_HI * m) for m in (np.ones(3), np.array([1.0, -1.0, 1.0]))]
-_FINGERS = [(np.minimum(lo, hi), np.maximum(lo, hi)) for lo, hi in _FINGERS]  # mirrored in y
-_FINGER_EDGES = [_box_points(lo, hi) for lo, hi in _FINGERS]
+(_fx, (_y0, _y1), _fz) = FINGER_BOX
+_OPEN_HAND = (_HAND, _solid(FINGER_BOX), _solid((_fx, (-_y1, -_y0), _fz)))  # fingers at +-y
 _CUBES: dict[float, np.ndarray] = {}
 
 
@@ -142,16 +142,14 @@ def _box_gap(T_tcp_block: np.ndarray, lo, hi, edges: np.ndarray, block: float) -
 def hand_clearance(T_tcp: np.ndarray, T_block: np.ndarray, block: float) -> float:
     """[m] gap between the hand (HAND_BOX at TCP pose T_tcp) and a cube of side `block` at
     T_block (0 when they overlap)."""
-    return _box_gap(np.linalg.inv(T_tcp) @ T_block, _HAND_LO, _HAND_HI, _HAND_EDGES, block)
+    return _box_gap(np.linalg.inv(T_tcp) @ T_block, *_HAND, block)
 
 
 def open_hand_clearance(T_tcp: np.ndarray, T_block: np.ndarray, block: float) -> float:
     """[m] gap between the hand with its fingers open (HAND_BOX and both FINGER_BOXes at TCP
     pose T_tcp) and a cube of side `block` at T_block (0 when they overlap)."""
     T_tcp_block = np.linalg.inv(T_tcp) @ T_block
-    return min([_box_gap(T_tcp_block, _HAND_LO, _HAND_HI, _HAND_EDGES, block)]
-               + [_box_gap(T_tcp_block, lo, hi, edges, block)
-                  for (lo, hi), edges in zip(_FINGERS, _FINGER_EDGES)])
+    return min(_box_gap(T_tcp_block, *solid, block) for solid in _OPEN_HAND)
 
 
 def corner_reach(lean: float, block: float) -> float:
