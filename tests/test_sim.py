@@ -414,3 +414,98 @@ def test_compute_time_advances_the_clock_only_when_charged():
                 with robot.uncharged():
                     time.sleep(CHARGE_SLEEP_S)
                 assert robot.time() - t0 < CHARGE_SLEEP_S / 2
+
+
+# -- PyBullet's stale finger contacts --------------------------------------------------------
+
+STALE_TILT = 0.4  # [rad] hand tilted off straight down (joint 6), as in a turntable grasp
+STALE_FRICTION = 0.6  # [1] fingers' and block's: one scene in which the fault shows (it hangs
+# on the details; with the arena's frictions this one lets go, the arena's stuck releases were
+# other scenes)
+OPEN_ATOL = 0.001  # [m] per finger, fully open vs the joint limit
+
+
+def _held_block_turned_half_round(forget: bool) -> float:
+    """A bare Panda (world.py's finger coupling and gains) squeezes a block, swings it half a
+    turn about the base (joint 1, as from the turntable to the tower), then opens at 20 N,
+    with or without world.forget_contacts first; [m] one finger's opening afterwards."""
+    import pybullet as pb
+    import pybullet_data
+    from pybullet_utils.bullet_client import BulletClient
+
+    from app.sim import world as sim_world
+
+    p = BulletClient(pb.DIRECT)
+    try:
+        p.setAdditionalSearchPath(pybullet_data.getDataPath())
+        p.setPhysicsEngineParameter(fixedTimeStep=1 / 240, numSolverIterations=150,
+                                    deterministicOverlappingPairs=1)
+        robot = p.loadURDF("franka_panda/panda.urdf", useFixedBase=True)
+        q = [0.0, -0.2, 0.0, -2.2, 0.0, 2.0 + STALE_TILT, 0.785]
+        for j, v in zip(sim_world.ARM_JOINTS, q):
+            p.resetJointState(robot, j, v)
+        fingers = sim_world.FINGER_JOINTS
+        for j in fingers:
+            p.resetJointState(robot, j, panda.GRIPPER_MAX_WIDTH / 2)
+            p.changeDynamics(robot, j, lateralFriction=STALE_FRICTION)
+        gear = p.createConstraint(robot, fingers[0], robot, fingers[1], pb.JOINT_GEAR,
+                                  [1, 0, 0], [0, 0, 0], [0, 0, 0])
+        p.changeConstraint(gear, gearRatio=-1, erp=0.1, maxForce=sim_world.FINGER_GEAR_FORCE)
+        forces = sim_world.ARM_FORCES.tolist()
+        p.setJointMotorControlArray(robot, sim_world.ARM_JOINTS, pb.POSITION_CONTROL,
+                                    targetPositions=q, forces=forces)
+
+        def fingers_to(width, steps):
+            for j in fingers:
+                p.setJointMotorControl2(robot, j, pb.POSITION_CONTROL, targetPosition=width / 2,
+                                        force=20.0, maxVelocity=0.05)
+            for _ in range(steps):
+                p.stepSimulation()
+
+        tcp = p.getLinkState(robot, p.getNumJoints(robot) - 1)  # the grasp target frame
+        box = p.createCollisionShape(pb.GEOM_BOX, halfExtents=[0.025] * 3)
+        block = p.createMultiBody(0.1, box, -1, basePosition=tcp[4], baseOrientation=tcp[5])
+        p.changeDynamics(block, -1, lateralFriction=STALE_FRICTION)
+        fingers_to(panda.GRIPPER_MAX_WIDTH, 60)
+        fingers_to(0.0, 240)  # squeezed, no gravity yet: it cannot drop before it is held
+        p.setGravity(0, 0, -9.81)
+        for _ in range(120):
+            p.stepSimulation()
+        for i in range(720):  # half a turn about the base in 3 s
+            p.setJointMotorControl2(robot, 0, pb.POSITION_CONTROL,
+                                    targetPosition=math.pi * (i + 1) / 720, force=forces[0])
+            p.stepSimulation()
+        for _ in range(120):
+            p.stepSimulation()
+        if forget:
+            sim_world.forget_contacts(p, robot, fingers, [block])
+        fingers_to(panda.GRIPPER_MAX_WIDTH, 480)
+        return float(p.getJointState(robot, fingers[0])[0])
+    finally:
+        p.disconnect()
+
+
+def test_fingers_let_go_of_a_block_turned_half_round_with_them():
+    """Bullet keeps a grasp's deepest contact point with its old normal (bullet3#1739): after a
+    half turn it holds the opening fingers 1-2 mm off the block. The scene shows the fault
+    (so the test means something) and that forgetting the pair's contacts clears it."""
+    stuck = _held_block_turned_half_round(forget=False)
+    assert stuck < panda.GRIPPER_MAX_WIDTH / 2 - 0.01, f"the fault did not show: {stuck:.4f} m"
+    opened = _held_block_turned_half_round(forget=True)
+    assert opened > panda.GRIPPER_MAX_WIDTH / 2 - OPEN_ATOL, f"fingers stopped at {opened:.4f} m"
+
+
+def test_every_gripper_command_forgets_the_fingers_contacts_first():
+    """SimRobot.gripper (both backends' fingers: franka-sim drives it too) clears the fingers'
+    cached contacts with the blocks they touch before it moves them; recorded, not stubbed:
+    the real method runs."""
+    from app.sim import SimRobot, SimWorld
+
+    with SimWorld(_settings(seed=0), opponent=False) as w:
+        robot = SimRobot(w)
+        calls = []
+        real = w.forget_finger_contacts
+        w.forget_finger_contacts = lambda body: (calls.append(body), real(body))
+        robot.gripper(0.0, 20.0, deadline=robot.time() + 2.0)
+        robot.gripper(panda.GRIPPER_MAX_WIDTH, 20.0, deadline=robot.time() + 2.0)
+        assert calls == [robot.body, robot.body]

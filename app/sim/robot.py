@@ -254,6 +254,7 @@ class SimRobot:
         width = float(np.clip(width, 0.0, panda.GRIPPER_MAX_WIDTH))
         force = float(np.clip(force, 0.0, 70.0))
         speed = self.settings.robot.gripper_speed / 2  # [m/s] per finger
+        self.world.forget_finger_contacts(self.body)  # PyBullet's stale contacts (world.py)
         for j in FINGER_JOINTS:
             self.p.setJointMotorControl2(self.body, j, pb.POSITION_CONTROL,
                                          targetPosition=width / 2, force=force, maxVelocity=speed)

@@ -335,6 +335,38 @@ class SimWorld:
     def contacts(self, body: int) -> list[tuple]:
         return list(self.p.getContactPoints(bodyA=body))
 
+    def forget_finger_contacts(self, robot: int) -> None:
+        """Drop the cached contacts between `robot`'s fingers and the blocks they touch (see
+        forget_contacts); every gripper command calls it before the fingers move."""
+        blocks = {b.body for b in self.blocks.values()}
+        touching = {cp[2] for link in FINGER_JOINTS
+                    for cp in self.p.getContactPoints(bodyA=robot, linkIndexA=link)}
+        if touching & blocks:
+            forget_contacts(self.p, robot, FINGER_JOINTS, sorted(touching & blocks))
+
+
+def forget_contacts(p, body: int, links, others) -> None:
+    """Drop Bullet's cached contact points between `body`'s `links` and the bodies `others`;
+    the next step finds the real ones afresh.
+
+    Bullet keeps up to four points per pair from step to step and refreshes only their
+    positions, not their world-frame normals, and it always keeps the deepest point
+    (bulletphysics/bullet3#1739). A block squeezed in the fingers keeps the grasp's deepest
+    point while hand and block turn together; after a half turn its normal points into the
+    block, and opening the fingers presses them deeper along it: the fingers stop 1-2 mm
+    off the block at the motor's force and never let go (measured: the releases stuck at
+    53 mm, about 1 match in 10). Turning the pair's collision off for one collision pass
+    releases its manifold. Only for the pairs that need it: re-creating a pair reorders the
+    solver's work, and contact-rich scenes (a finger pressed on the turntable) play out
+    measurably differently afterwards.
+    """
+    pairs = [(link, other) for link in links for other in others]
+    for link, other in pairs:
+        p.setCollisionFilterPair(body, other, link, -1, 0)
+    p.performCollisionDetection()
+    for link, other in pairs:
+        p.setCollisionFilterPair(body, other, link, -1, 1)
+
 
 def pose_matrix(pos, quat) -> np.ndarray:
     T = np.eye(4)
