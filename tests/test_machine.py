@@ -609,3 +609,20 @@ def test_the_match_clock_at_the_match_end_and_at_the_end_of_overtime():
     assert [f.as_dict() for f in c.bb.failures] == [
         {"t": overtime_end, "state": "Static_Place_Lower",
          "reason": "overtime passed with a block held"}]
+
+
+@pytest.mark.parametrize("dynamic", [False, True], ids=["static", "dynamic"])
+def test_a_miss_whose_move_away_fails_names_that_move(dynamic):
+    """After a miss, Verify backs away (static: back to the pre-grasp; dynamic: straight up off
+    the turntable); when that move stops short, the failure names which move it was."""
+    slow = {"slowdown": 1e4}  # every move after the miss overruns the state's deadline
+    if dynamic:
+        blocks = {"cube0_static": block_pose(*STATIC_XY), "cube8_dynamic": ring_block(-40.0)}
+        result, _, _ = play_dynamic(blocks, duration=120.0, misses={1}, slow_from=2, **slow)
+        state, move = "Dynamic_Grasp_Verify", "up from the turntable"
+    else:
+        result, _, _ = play({"cube0_static": block_pose(*STATIC_XY)}, misses={0}, slow_from=1,
+                            **slow)
+        state, move = "Static_Grasp_Verify", "back to pre-grasp"
+    reasons = [f["reason"] for f in result.failures if f["state"] == state]
+    assert any(r.startswith(f"SkillError: {move} stopped: deadline") for r in reasons), reasons

@@ -173,6 +173,15 @@ def test_a_close_look_before_the_descent_corrects_the_grasp():
     assert any("missed" in f["reason"] for f in result.failures), result.failures
 
 
+def test_the_close_look_records_the_shift_of_the_grasp_point_to_the_hundredth_mm():
+    """The recorded shift is the distance the close look moved the grasp point [mm], rounded
+    to 0.01 mm: a scan 11.37 mm off along x records 11.37."""
+    result, _, _, _ = _static_match("tower", {"error": 0.01137})
+    looks = result.blackboard.close_looks
+    assert looks and looks[0]["seen"]
+    assert looks[0]["shift_mm"] == pytest.approx(11.37, abs=0.001), looks[0]
+
+
 def test_a_close_look_that_sees_nothing_keeps_the_plan():
     """When the close look does not see the block, the grasp stays the scan's (recorded as
     unseen): with an exact scan the block is still taken at the first close."""
