@@ -44,18 +44,32 @@ def summarize(report: dict[str, Any]) -> dict[str, Any]:
 def _diagnosis(report: dict[str, Any]) -> dict[str, Any]:
     """What a reader of an eval needs to see why a seed scored what it did: why the match
     stopped, its failures, when the last block was released (the controller's Release that
-    went ok) and the self-calibration's error against the true mount (simulation only)."""
-    released = [t["t"] for t in report.get("transitions") or []
+    went ok), the self-calibration's error against the true mount (simulation only) and the
+    controller state each safety event happened in."""
+    transitions = report.get("transitions") or []
+    released = [t["t"] for t in transitions
                 if t.get("source", "").endswith("_Place_Release") and t.get("trigger") == "ok"]
     calibration = report.get("calibration") or {}
     failures = report.get("failures") or []
+    events = (report.get("safety") or {}).get("events") or []
     return {
         "stop_reason": report.get("stop_reason"),
         "failures": len(failures),
         "failure_reasons": [f.get("reason") for f in failures[:FAILURES_KEPT]],
         "last_block_s": released[-1] if released else None,
         "calibration_error": calibration.get("error_vs_true"),
+        "safety_states": [{**e, "state": _state_at(transitions, e.get("t"))}
+                          for e in events[:FAILURES_KEPT]],
     }
+
+
+def _state_at(transitions: list[dict], t: float | None) -> str | None:
+    """The state the controller was in at match time t [s]: the last transition's destination
+    at or before t (None before the first, or without a time)."""
+    if t is None:
+        return None
+    before = [r for r in transitions if r.get("t") is not None and r["t"] <= t]
+    return before[-1].get("dest") if before else None
 
 
 def _crash_row(settings: Settings, seed: int, error: str, wall_s: float | None) -> dict[str, Any]:

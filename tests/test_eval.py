@@ -74,8 +74,26 @@ def test_a_row_says_why_it_stopped_when_its_last_block_went_and_the_calibration_
     assert "last block released at 95.0 s" in text
 
 
+def test_a_row_names_the_state_each_safety_event_happened_in():
+    """A contact is read with what the arm was doing: the state entered last before it (none
+    before the first transition)."""
+    report = {"score": 68000, "stacked": {"static": 4, "dynamic": 8},
+              "transitions": [{"t": 80.0, "source": "Dynamic_DynamicWait",
+                               "dest": "Dynamic_Grasp_Approach", "trigger": "intercept"},
+                              _released(90.0)],
+              "safety": {"violations": 3, "events": [
+                  {"t": 10.0, "kind": "floor", "detail": "hand below the floor"},
+                  {"t": 85.5, "kind": "contact", "detail": "link 8 touches cube11_dynamic"},
+                  {"t": 90.0, "kind": "contact", "detail": "link 9 touches cube11_dynamic"}]}}
+    row = evaluation.summarize(report)
+    assert [e["state"] for e in row["safety_states"]] == [
+        None, "Dynamic_Grasp_Approach", "Dynamic_Place_Retreat"]
+    assert row["safety_states"][1]["detail"] == "link 8 touches cube11_dynamic"
+
+
 def test_a_row_without_transitions_or_calibration_has_none_of_them():
     row = evaluation.summarize({"score": 0, "stacked": {"static": 0, "dynamic": 0}})
     assert row["last_block_s"] is None and row["calibration_error"] is None
+    assert row["safety_states"] == []
     summary = evaluation.aggregate([row | {"error": None}])
     assert summary["last_block_s_mean"] is None and "calibration_mm" not in summary
