@@ -253,14 +253,20 @@ def test_a_top_measured_off_the_column_moves_the_place(kind):
 
 
 def test_a_leaning_tower_stops_building():
-    """A top block measured 2 cm off the column (the tower leans) ends building upward, and the
-    place does not follow it."""
+    """A top block measured 3 cm off the column (beyond top_follow_max: the tower leans) ends
+    building upward, and the place does not follow it; at 2 cm the next block still goes on,
+    following half the offset (10 mm back from the top block's centre)."""
     st = strategy()
     bb = blackboard_at(7)
     nominal = st.place(bb, "static")
-    bb.tower_top_xy = (st.tower_xy[0] + 0.02, st.tower_xy[1])
+    bb.tower_top_xy = (st.tower_xy[0] + 0.03, st.tower_xy[1])
     assert "leans" in st.should_stop(bb)
     np.testing.assert_allclose(st.place(bb, "static").T_place, nominal.T_place)
+    bb.tower_top_xy = (st.tower_xy[0] + 0.02, st.tower_xy[1])
+    assert st.should_stop(bb) == ""
+    moved = st.place(bb, "static").T_place[:3, 3] - nominal.T_place[:3, 3]
+    np.testing.assert_allclose(moved, [0.02 * st._tparam("top_follow_gain"), 0.0, 0.0],
+                               atol=1e-12)
 
 
 def _hand_gap(st, g, others, predict) -> float:

@@ -75,8 +75,12 @@ TOWER_PARAMS = {
     # final descent (the scan sees it from further and at a slant; a neighbour's grasp may
     # have pushed it since); 0: no second look
     "static_look_distance": 0.18,
-    "top_follow_max": 0.015,  # [m] a place follows the measured top block when it is this
-    # close to the column; further off, the tower leans and building upward stops
+    # [m] a place follows the measured top block when it is this close to the column;
+    # further off, the tower leans and building upward stops. Following half the offset, the
+    # next block sits at most 12.5 mm off the one below (a quarter of its width), and its
+    # weight pulls the stack's centre back toward the column; 15 mm stopped 4 of 20 hardware
+    # towers of blue (top 16-24 mm off; 28,000-56,500)
+    "top_follow_max": 0.025,
     "top_follow_gain": 0.5,  # [1] share of the top's offset from the column a place follows:
     # all of it would let a steady in-hand offset (a dynamic grasp closes on a moving block)
     # add up level by level; half keeps the tower within twice that offset of the column
