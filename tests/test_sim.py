@@ -426,7 +426,7 @@ OPEN_ATOL = 0.001  # [m] per finger, fully open vs the joint limit
 
 
 def _held_block_turned_half_round(forget: bool) -> float:
-    """A bare Panda (world.py's finger coupling and gains) squeezes a block, swings it half a
+    """A bare Panda (world.py's finger coupling and arm torques) squeezes a block, swings it half a
     turn about the base (joint 1, as from the turntable to the tower), then opens at 20 N,
     with or without world.forget_contacts first; [m] one finger's opening afterwards."""
     import pybullet as pb
@@ -448,9 +448,7 @@ def _held_block_turned_half_round(forget: bool) -> float:
         for j in fingers:
             p.resetJointState(robot, j, panda.GRIPPER_MAX_WIDTH / 2)
             p.changeDynamics(robot, j, lateralFriction=STALE_FRICTION)
-        gear = p.createConstraint(robot, fingers[0], robot, fingers[1], pb.JOINT_GEAR,
-                                  [1, 0, 0], [0, 0, 0], [0, 0, 0])
-        p.changeConstraint(gear, gearRatio=-1, erp=0.1, maxForce=sim_world.FINGER_GEAR_FORCE)
+        sim_world.couple_fingers(p, robot)
         forces = sim_world.ARM_FORCES.tolist()
         p.setJointMotorControlArray(robot, sim_world.ARM_JOINTS, pb.POSITION_CONTROL,
                                     targetPositions=q, forces=forces)

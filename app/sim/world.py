@@ -213,9 +213,7 @@ class SimWorld:
         for j in FINGER_JOINTS:
             p.resetJointState(body, j, half)
             p.changeDynamics(body, j, lateralFriction=self.settings.realism.finger_friction)
-        gear = p.createConstraint(body, FINGER_JOINTS[0], body, FINGER_JOINTS[1], pb.JOINT_GEAR,
-                                  [1, 0, 0], [0, 0, 0], [0, 0, 0])
-        p.changeConstraint(gear, gearRatio=-1, erp=0.1, maxForce=FINGER_GEAR_FORCE)
+        couple_fingers(p, body)
         p.setJointMotorControlArray(body, ARM_JOINTS, pb.POSITION_CONTROL,
                                     targetPositions=panda.Q_NEUTRAL.tolist(),
                                     forces=ARM_FORCES.tolist())
@@ -338,11 +336,20 @@ class SimWorld:
     def forget_finger_contacts(self, robot: int) -> None:
         """Drop the cached contacts between `robot`'s fingers and the blocks they touch (see
         forget_contacts); every gripper command calls it before the fingers move."""
-        blocks = {b.body for b in self.blocks.values()}
         touching = {cp[2] for link in FINGER_JOINTS
                     for cp in self.p.getContactPoints(bodyA=robot, linkIndexA=link)}
-        if touching & blocks:
-            forget_contacts(self.p, robot, FINGER_JOINTS, sorted(touching & blocks))
+        blocks = sorted(touching & {b.body for b in self.blocks.values()})
+        if blocks:
+            forget_contacts(self.p, robot, FINGER_JOINTS, blocks)
+
+
+def couple_fingers(p, body: int) -> int:
+    """Couple a Panda's two finger joints with a gear constraint (PyBullet ignores the URDF's
+    mimic joint; NOTES: without it a held block slides 6-15 mm); its id."""
+    gear = p.createConstraint(body, FINGER_JOINTS[0], body, FINGER_JOINTS[1], pb.JOINT_GEAR,
+                              [1, 0, 0], [0, 0, 0], [0, 0, 0])
+    p.changeConstraint(gear, gearRatio=-1, erp=0.1, maxForce=FINGER_GEAR_FORCE)
+    return gear
 
 
 def forget_contacts(p, body: int, links, others) -> None:
