@@ -116,11 +116,15 @@ def _solid(box) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return lo, hi, _box_points(lo, hi)
 
 
+def _mirrored_y(box):
+    """The box mirrored in the TCP's y (the other finger)."""
+    x, (y0, y1), z = box
+    return x, (-y1, -y0), z
+
+
 _HAND = _solid(HAND_BOX)
-_HAND_LO, _HAND_HI, _HAND_EDGES = _HAND
-_HAND_RADIUS = float(np.max(np.linalg.norm(_HAND_EDGES, axis=1)))  # [m] from the TCP
-(_fx, (_y0, _y1), _fz) = FINGER_BOX
-_OPEN_HAND = (_HAND, _solid(FINGER_BOX), _solid((_fx, (-_y1, -_y0), _fz)))  # fingers at +-y
+_HAND_RADIUS = float(np.max(np.linalg.norm(_HAND[2], axis=1)))  # [m] from the TCP
+_OPEN_HAND = (_HAND, _solid(FINGER_BOX), _solid(_mirrored_y(FINGER_BOX)))  # fingers at +-y
 _CUBES: dict[float, np.ndarray] = {}
 
 
