@@ -15,8 +15,8 @@ from states.strategies import get_strategy
 from states.strategies import tower as tower_module
 from states.strategies.seed import SeedStrategy
 from states.strategies.tower import (
-    FINGER_BOX, HAND_BOX, HAND_CLEARANCE, HAND_REACH, MAX_LEVELS, NEIGHBOUR_CLEARANCE,
-    NEIGHBOUR_DWELL_S, TowerStrategy, hand_clearance, open_hand_clearance,
+    FINGER_BOX, HAND_BOX, HAND_REACH, MAX_LEVELS, NEIGHBOUR_CLEARANCE, NEIGHBOUR_DWELL_S,
+    TOWER_PARAMS, TowerStrategy, hand_clearance, open_hand_clearance,
 )
 from test_machine import RING_R, STATIC_XY, TURNTABLE_XY, ring_block
 from test_skills import BLOCK, POS_TOL, FakePerception, FakeRobot, FakeWorld, block_pose
@@ -84,11 +84,16 @@ def test_every_level_has_a_reachable_leaning_place(team):
         assert T_block[2, 3] == pytest.approx(z, abs=POS_TOL), f"level {level}"
 
 
+@pytest.mark.parametrize("clearance", [None, 0.004, 0.018])
 @pytest.mark.parametrize("lean_deg", [0.0, 25.0, 35.0, 40.0, 45.0, 60.0])
-def test_held_block_keeps_clear_of_the_hand(lean_deg):
+def test_held_block_keeps_clear_of_the_hand(lean_deg, clearance):
     """At any lean the dynamic grasp holds the block so that no corner comes nearer the hand's
-    underside (HAND_REACH behind the TCP) than HAND_CLEARANCE."""
+    underside (HAND_REACH behind the TCP) than "hand_clearance" (the default or set)."""
     st = strategy()
+    if clearance is None:
+        clearance = TOWER_PARAMS["hand_clearance"]
+    else:
+        st.settings.strategy.params["hand_clearance"] = clearance
     st.roll = math.radians(lean_deg)
     T_block = ring_block(-20.0, yaw=0.3)
     grasps = st._dynamic_grasps(T_block)
@@ -96,7 +101,9 @@ def test_held_block_keeps_clear_of_the_hand(lean_deg):
     for T_grasp in grasps:
         corners = (np.linalg.inv(T_grasp) @ T_block @ np.c_[CORNERS, np.ones(8)].T).T
         behind = -corners[:, 2].min()  # [m] furthest back toward the hand along TCP z
-        assert behind <= HAND_REACH - HAND_CLEARANCE + 1e-9, f"{lean_deg} deg: {behind:.4f} m"
+        assert behind <= HAND_REACH - clearance + 1e-9, f"{lean_deg} deg: {behind:.4f} m"
+        if lean_deg >= 35.0:  # the clearance, not the offsets' depth, sets how deep
+            assert behind == pytest.approx(HAND_REACH - clearance, abs=1e-9)
         fingers = T_grasp[:3, 1]
         assert abs(fingers[2]) < 1e-9, "fingers should close horizontally"
 

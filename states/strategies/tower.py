@@ -12,7 +12,7 @@ off the grasp pose), so the block lands upright whatever happened in between.
 The hand never touches a block: a leaning grasp brings the block's upper edge toward the
 hand's underside (at HAND_REACH behind the TCP along its z: 2 mm short of touching at 40
 degrees with the TCP at the block centre), so a leaning grasp holds the block shallower, the
-TCP short of its centre along the approach, until the edge is HAND_CLEARANCE from the hand.
+TCP short of its centre along the approach, until the edge is "hand_clearance" from the hand.
 
 Tunables: TOWER_PARAMS (and the seed's DYNAMIC_PARAMS), each overridable in
 `strategy.params`.
@@ -46,7 +46,6 @@ NEIGHBOUR_CLEARANCE = 0.015  # [m] kept between the hand and every other turntab
 # load red nominal seeds 2, 4 and 7 lifted into the next block upstream, 47 s into the match)
 NEIGHBOUR_DWELL_S = 2.0
 EDGE_SAMPLES = 9  # [1] points per box edge when measuring box-to-box clearance
-HAND_CLEARANCE = 0.012  # [m] kept between a held block's upper edge and the hand
 PLACE_SLACK = 0.01  # [m] a place must also reach this much above its level's height
 MAX_LEVELS = 12  # [blocks] 4 static + 8 dynamic
 WATCH_STEP_DEG = 5.0  # [deg] steps of the watching point toward the base point, out of reach
@@ -81,6 +80,10 @@ TOWER_PARAMS = {
     # weight pulls the stack's centre back toward the column; 15 mm stopped 4 of 20 hardware
     # towers of blue (top 16-24 mm off; 28,000-56,500)
     "top_follow_max": 0.025,
+    # [m] kept between a leaning grasp's held block's upper edge and the hand: the TCP stops
+    # short of the block's centre along the approach until it is. 12 mm was used up under the
+    # hardware profile (the hand's body came down on the target block's top edge, fingers open)
+    "hand_clearance": 0.012,
     "top_follow_gain": 0.5,  # [1] share of the top's offset from the column a place follows:
     # all of it would let a steady in-hand offset (a dynamic grasp closes on a moving block)
     # add up level by level; half keeps the tower within twice that offset of the column
@@ -166,10 +169,11 @@ def corner_reach(lean: float, block: float) -> float:
     return block / 2 * (math.cos(lean) + math.sin(lean))
 
 
-def lean_depth(lean: float, block: float, depth: float = 0.0) -> float:
+def lean_depth(lean: float, block: float, depth: float = 0.0,
+               clearance: float = TOWER_PARAMS["hand_clearance"]) -> float:
     """[m] grasp depth (TCP beyond the block centre along the approach, + deeper) that keeps a
-    block held at `lean` [rad] HAND_CLEARANCE from the hand: `depth` or shallower."""
-    return min(depth, HAND_REACH - HAND_CLEARANCE - corner_reach(lean, block))
+    block held at `lean` [rad] `clearance` [m] from the hand: `depth` or shallower."""
+    return min(depth, HAND_REACH - clearance - corner_reach(lean, block))
 
 
 class TowerStrategy(SeedStrategy):
@@ -199,7 +203,8 @@ class TowerStrategy(SeedStrategy):
     # -- lean and depth --------------------------------------------------------------------
     def depth(self, lean: float) -> float:
         """[m] grasp depth for a dynamic grasp at `lean` [rad]."""
-        return lean_depth(lean, self.block, self.offsets.grasp_depth)
+        return lean_depth(lean, self.block, self.offsets.grasp_depth,
+                          self._param("hand_clearance"))
 
     def _place_poses(self, level: int, lean: float, preplace: float):
         """(T_pre, T_place, T_back) placing a block held at `lean` [rad] on level `level`."""
