@@ -37,10 +37,6 @@ RECOVER_LIFT = 0.05  # [m] Recover first backs straight up this much, when it ca
 LOOK_AGAIN_RAISES = (0.05, 0.10)  # [m] higher looks when the block just placed is not seen
 MAX_HELD_RECOVERIES = 2  # [1] Recover tries to place a held block this often before setting it down
 CLOSE_LOOK_FRAMES = 2  # [frames] of a static block's second look, before its final descent
-# [m] 1-sigma of a turntable block's predicted position at the grasp, at most, to reach for it
-# (measured under the hardware profile: 3-sample tracks predicted 7-9 s ahead have 9-12 mm
-# and miss by 5-8 mm; a track last seen 95 s before had 113 mm and the fingers landed on it)
-INTERCEPT_SIGMA_MAX = 0.015
 STALL_RATIO = 0.6  # [1] a turntable measured turning slower than this share of its configured
 # speed (and surely so: by 3 sigma) has stalled (something presses on it)
 
@@ -178,30 +174,31 @@ def _skip(c: Context, err: Exception) -> str:
     return "skip"
 
 
-def _look_close(c: Context) -> None:
+def _look_close(c: Context) -> bool:
     """A static block seen once more, from close range straight above it (where the strategy
     asks for it): the grasp is planned again from that look, and the cycle's plans replaced.
-    Nothing changes when the look cannot be reached or does not see the block."""
+    Nothing changes when the look cannot be reached or does not see the block. True when the
+    arm moved to the look."""
     bb, sk, g = c.bb, c.skills, c.cycle.grasp
     distance = c.strategy.close_look(bb, g)
     T_ee_camera = getattr(sk.perception, "T_ee_camera", None)  # the mount perception uses
     seen_before = bb.detections.get(g.name)
     if not distance or T_ee_camera is None or seen_before is None:
-        return
+        return False
     yaw = math.atan2(g.T_grasp[1, 0], g.T_grasp[0, 0])  # the hand turned as it will grasp
     T_view = calibration.view_pose(seen_before.T_base_block[:3, 3], distance, yaw, 0.0, 0.0,
                                    T_ee_camera)
     try:
         q_view = sk.ik(T_view, c.cycle.q_pregrasp)
     except PLAN_ERRORS:
-        return  # the scan's estimate it is
+        return False  # the scan's estimate it is
     sk.move_joints(q_view, c.deadline, "close look")
     sk.wait(calibration.SETTLE_S, c.deadline)
     seen = [d for _ in range(CLOSE_LOOK_FRAMES) for d in sk.look() if d.name == g.name]
     record = {"block": g.name, "t": round(sk.time(), 3), "seen": bool(seen)}
     bb.close_looks.append(record)
     if not seen:
-        return
+        return True
     T = seen[-1].T_base_block.copy()
     T[:3, 3] = np.mean([d.T_base_block[:3, 3] for d in seen], axis=0)
     bb.detections[g.name] = detection = dataclasses.replace(seen[-1], T_base_block=T)
@@ -210,6 +207,7 @@ def _look_close(c: Context) -> None:
                                                            - g.T_grasp[:3, 3])), 2)
     c.cycle = dataclasses.replace(c.cycle, grasp=new, q_pregrasp=sk.ik(new.T_pregrasp, q_view))
     bb.grasp = new
+    return True
 
 
 def approach(c: Context) -> str:
@@ -220,9 +218,14 @@ def approach(c: Context) -> str:
         return "lost"
     sk.open(c.deadline)
     try:
-        if g.kind == "static":
-            _look_close(c)
+        looked = g.kind == "static" and _look_close(c)
         g = c.cycle.grasp
+        if looked:  # straight down from the look: the pre-grasp's IK may lie on another
+            try:  # branch, and the joint move there swing the fingertips under the floor
+                sk.move_line(g.T_pregrasp, c.deadline, "approach from the close look")
+                return "ok"
+            except PLAN_ERRORS:
+                pass  # the line leaves reach: the joint move, gated like any other
         sk.move_joints(sk.ik(g.T_pregrasp, c.cycle.q_pregrasp), c.deadline, "approach")
     except PLAN_ERRORS as err:
         return _skip(c, err)
@@ -440,7 +443,7 @@ def turntable_stalled(c: Context) -> str:
 
 def _intercept(c: Context, plan: DynamicPlan, names: list[str]):
     """(grasp, q_pregrasp, q_above) of the earliest intercept the arm can make in time whose block's
-    predicted pose at the grasp is certain to INTERCEPT_SIGMA_MAX (1-sigma), or None.
+    predicted pose at the grasp is certain to the plan's `sigma_max` (1-sigma), or None.
 
     A block predicted less surely (a short track extrapolated far ahead, or one not seen for a
     turn of the table) is not reached for: the hand would come down on it rather than around
@@ -455,7 +458,7 @@ def _intercept(c: Context, plan: DynamicPlan, names: list[str]):
             _, sigma = c.skills.perception.predict(g.name, g.t_arrive)
         except (KeyError, ValueError):
             sigma = math.inf
-        if sigma <= INTERCEPT_SIGMA_MAX:
+        if sigma <= plan.sigma_max:
             return found
         names.remove(g.name)
     return None

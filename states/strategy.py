@@ -57,6 +57,8 @@ class DynamicPlan:
     look_frames: int = 3  # [frames] per look from the hover pose
     look_interval_s: float = 0.25  # [s] between those frames
     lead_s: float = 1.0  # [s] margin on top of the planned move and descent to an intercept
+    # [m] 1-sigma of a turntable block's predicted position at the grasp, at most, to reach for it
+    sigma_max: float = 0.015
 
 
 # (name, t) -> T_base_block: a turntable block's predicted pose at backend time t [s]

@@ -11,7 +11,7 @@ import math
 import numpy as np
 import pytest
 
-from motion import panda
+from motion import kinematics, panda
 from settings.model import Settings
 from states import actions
 from states.controller import run_match
@@ -210,15 +210,17 @@ class AgingPerception(FakePerception):
         return T, 0.002 * max(0.0, t - self.known[name].t)
 
 
-def _aging_match(blind):
+def _aging_match(blind, sigma_max=None):
     s = _settings(static_only=False, duration=120.0)
+    if sigma_max is not None:
+        s.strategy.params["dynamic_sigma_max"] = sigma_max
     world = FakeWorld({"cube8_dynamic": ring_block(-120.0)}, turntable_xy=TURNTABLE_XY)
     result = run_match(FakeRobot(world), AgingPerception(world, blind), s,
                        get_strategy("seed")(s), 120.0)
     return [r["t"] for r in result.transitions if r["dest"] == "Dynamic_Grasp_Close"], result
 
 
-def test_a_block_predicted_unsurely_is_not_reached_for(monkeypatch):
+def test_a_block_predicted_unsurely_is_not_reached_for():
     """Seen only in the first seconds, then out of view until t = 80 s: its prediction 20 s on
     is 40 mm unsure, so the hand does not come down on it blind (with no limit on the
     uncertainty it does, at about 23 s); watched all along, the same block is taken."""
@@ -228,6 +230,40 @@ def test_a_block_predicted_unsurely_is_not_reached_for(monkeypatch):
     closes, result = _aging_match(blind=(0.0, 0.0))
     assert closes and result.stacked["dynamic"] == 1
 
-    monkeypatch.setattr(actions, "INTERCEPT_SIGMA_MAX", math.inf)
-    closes, _ = _aging_match(blind=(3.0, 80.0))
+    closes, _ = _aging_match(blind=(3.0, 80.0), sigma_max=math.inf)
     assert [t for t in closes if t < 80.0], "the test's blind intercept did not arise"
+
+
+
+class PathRecordingRobot(FakeRobot):
+    """Test double: records each executed trajectory's TCP positions (50 samples)."""
+
+    def __init__(self, world, **kw):
+        super().__init__(world, **kw)
+        self.paths: list[np.ndarray] = []
+
+    def execute(self, trajectory, deadline=None, stop_on_contact=False):
+        taus = np.linspace(0.0, trajectory.duration, 50)
+        self.paths.append(np.array([kinematics.forward(trajectory.at(t)[0])[:3, 3]
+                                    for t in taus]))
+        return super().execute(trajectory, deadline, stop_on_contact)
+
+
+def test_the_approach_after_a_close_look_is_a_straight_line():
+    """From the close look the hand goes straight to the pre-grasp (a TCP line): the joint move
+    there could swing through another IK branch (hardware red seed 14: the fingertips dipped
+    under the floor and the gate refused the block)."""
+    name = "cube0_static"
+    s = _settings()
+    world = FakeWorld({name: block_pose(*STATIC_XY)})
+    robot = PathRecordingRobot(world)
+    result = run_match(robot, FarSightedPerception(world), s, get_strategy("tower")(s), 240.0)
+    assert result.blackboard.close_looks and result.stacked["static"] == 1
+    pre = result.blackboard.grasp.T_pregrasp[:3, 3]
+    approaches = [P for P in robot.paths
+                  if np.linalg.norm(P[-1] - pre) < 1e-4 and np.linalg.norm(P[0] - pre) > 0.02]
+    assert len(approaches) == 1, f"{len(approaches)} moves end at the pre-grasp"
+    P = approaches[0]
+    chord = (P[-1] - P[0]) / np.linalg.norm(P[-1] - P[0])
+    off = P - P[0] - np.outer((P - P[0]) @ chord, chord)
+    assert np.linalg.norm(off, axis=1).max() < 1e-3, "the approach leaves the straight line"

@@ -51,6 +51,10 @@ DYNAMIC_PARAMS = {
     "dynamic_close_lead_s": 0.15,  # [s] the descent ends this long before the block is centred
     # between the fingers (they close on it meanwhile)
     "dynamic_pregrasp_height": 0.06,  # [m] pre-grasp back along the approach from the grasp
+    # [m] 1-sigma of a block's predicted position at the grasp, at most, to reach for it
+    # (measured under the hardware profile: 3-sample tracks predicted 7-9 s ahead have 9-12 mm
+    # and miss by 5-8 mm; a track last seen 95 s before had 113 mm and the fingers landed on it)
+    "dynamic_sigma_max": 0.015,
     "dynamic_contested_commit_s": 10.0,  # [s] head to head only: furthest an intercept may lie
     # beyond the earliest time asked; a later one is not waited for at the pre-grasp, where the
     # camera cannot see the block coming (the opponent may take it meanwhile): watch instead
@@ -181,6 +185,7 @@ class SeedStrategy(Strategy):
             T_hover, self.seed_for(T_hover), self._param("dynamic_look_wait_s"),
             s.strategy.dynamic_attempts, int(self._param("dynamic_look_frames")),
             self._param("dynamic_look_interval_s"), self._param("dynamic_lead_s"),
+            self._param("dynamic_sigma_max"),
         )  # fmt: skip
 
     def _family(self) -> str:
