@@ -542,8 +542,17 @@ def dynamic_wait(c: Context) -> str:
             del bb.attempts[name]
     sk.open(c.deadline)
     sk.move_joints(q_hover, c.deadline, "to the turntable watching pose")
+    if bb.turntable_seen_t is None:
+        bb.turntable_seen_t = sk.time()
+    frames, wait_s = plan.look_frames, plan.wait_s
     while True:
-        seen = sk.watch(plan.look_frames, plan.look_interval_s, c.deadline)
+        look_t = sk.time()
+        seen = sk.watch(frames, plan.look_interval_s, c.deadline)
+        if any(d.kind == "dynamic" and d.t >= look_t and n not in bb.tower_blocks
+               for n, d in seen.items()):
+            bb.turntable_seen_t = sk.time()
+        idle = sk.time() - bb.turntable_seen_t >= plan.idle_after_s
+        frames, wait_s = (1, plan.idle_wait_s) if idle else (plan.look_frames, plan.wait_s)
         stall = turntable_stalled(c)
         if stall:  # nothing of ours should touch it: stay back at the hover, watch afresh
             _fail(c, f"{stall}: holding back at the watching pose, tracks forgotten")
@@ -553,11 +562,11 @@ def dynamic_wait(c: Context) -> str:
             found = _intercept(c, plan, _trackable(c, seen, sk.time()))
         if found is not None:
             break
-        next_look = sk.time() + plan.wait_s + plan.look_frames * plan.look_interval_s
+        next_look = sk.time() + wait_s + frames * plan.look_interval_s
         if next_look >= min(c.deadline, bb.match_end):
             bb.stop_reason = "no dynamic block comes within reach"
             return "stop"
-        sk.wait(plan.wait_s, c.deadline)
+        sk.wait(wait_s, c.deadline)
     grasp, q_pre, q_above = found
     try:
         q_grasp = sk.ik(grasp.T_grasp, q_pre)

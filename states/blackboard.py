@@ -70,6 +70,7 @@ class Blackboard:
     # each static block's second look from close range before its final descent:
     # {"block", "t" [s], "seen", "shift_mm": how far it moved the grasp point}
     close_looks: list[dict] = field(default_factory=list)
+    turntable_seen_t: float | None = None  # [s] a turntable block last in view (from the watch)
 
     @property
     def time_left(self) -> float:

@@ -59,6 +59,10 @@ class DynamicPlan:
     lead_s: float = 1.0  # [s] margin on top of the planned move and descent to an intercept
     # [m] 1-sigma of a turntable block's predicted position at the grasp, at most, to reach for it
     sigma_max: float = 0.015
+    # [s] with no turntable block in view for this long (the turntable emptied, or the other
+    # robot took what was left), watch lazily: one frame every idle_wait_s [s], until one is
+    idle_after_s: float = 30.0
+    idle_wait_s: float = 4.0
 
 
 # (name, t) -> T_base_block: a turntable block's predicted pose at backend time t [s]

@@ -267,3 +267,39 @@ def test_the_approach_after_a_close_look_is_a_straight_line():
     chord = (P[-1] - P[0]) / np.linalg.norm(P[-1] - P[0])
     off = P - P[0] - np.outer((P - P[0]) @ chord, chord)
     assert np.linalg.norm(off, axis=1).max() < 1e-3, "the approach leaves the straight line"
+
+
+class FrameClock(AgingPerception):
+    """Test double: AgingPerception that records each camera frame's backend time."""
+
+    def __init__(self, world, blind=(0.0, 0.0)):
+        super().__init__(world, blind)
+        self.frame_t: list[float] = []
+
+    def update(self, frame):
+        self.frame_t.append(frame.t)
+        return super().update(frame)
+
+
+def test_an_empty_turntable_is_watched_lazily_until_a_block_comes():
+    """A turntable block out of view until t = 100 s: after "dynamic_idle_after_s" (30 s) with
+    nothing in view, DynamicWait takes one frame every "dynamic_idle_wait_s" (4 s) instead of
+    3 frames every 1.5 s (0.25 s apart, then 1 s); the first look that sees the block again
+    leads to its intercept."""
+    s = _settings(static_only=False, duration=180.0)
+    world = FakeWorld({"cube8_dynamic": ring_block(40.0)}, turntable_xy=TURNTABLE_XY)
+    perception = FrameClock(world, blind=(0.0, 100.0))
+    result = run_match(FakeRobot(world), perception, s, get_strategy("seed")(s), 180.0)
+    assert result.stacked["dynamic"] == 1
+    t0 = next(r["t"] for r in result.transitions if r["dest"] == "Dynamic_DynamicWait")
+    ft = np.array(perception.frame_t)
+
+    def rate(a, b):  # [frames/s] in the backend-time window [a, b)
+        return np.count_nonzero((ft >= a) & (ft < b)) / (b - a)
+
+    assert rate(t0, t0 + 28.0) == pytest.approx(3 / 1.5, rel=0.1)
+    assert rate(t0 + 36.0, 96.0) == pytest.approx(1 / 4.0, rel=0.15)
+    first = ft[ft >= 100.0][0]  # the first frame that can see it
+    assert first < 100.0 + 4.0 + 0.01
+    grasped = next(r["t"] for r in result.transitions if r["dest"] == "Dynamic_Grasp_Approach")
+    assert first <= grasped < first + 4.0, "taken from the first look that sees it"

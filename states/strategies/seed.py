@@ -43,6 +43,11 @@ DYNAMIC_PARAMS = {
     "dynamic_look_frames": 3,  # [frames] per look at the turntable
     "dynamic_look_interval_s": 0.25,  # [s] between those frames
     "dynamic_look_wait_s": 1.0,  # [s] before looking again when no block comes within reach
+    # [s] no turntable block in view for this long: one frame per look, "dynamic_idle_wait_s"
+    # apart (an emptied turntable watched at full rate cost two robots 3 frames per 1.5 s
+    # each for the last three minutes of a head-to-head match)
+    "dynamic_idle_after_s": 30.0,
+    "dynamic_idle_wait_s": 4.0,
     "dynamic_lead_s": 1.0,  # [s] margin beyond the planned move and descent to an intercept
     "dynamic_zone_deg": 60.0,  # [deg] half-width of the ring arc (about the point nearest the
     # base) searched for intercepts; IK decides within it
@@ -185,7 +190,8 @@ class SeedStrategy(Strategy):
             T_hover, self.seed_for(T_hover), self._param("dynamic_look_wait_s"),
             s.strategy.dynamic_attempts, int(self._param("dynamic_look_frames")),
             self._param("dynamic_look_interval_s"), self._param("dynamic_lead_s"),
-            self._param("dynamic_sigma_max"),
+            self._param("dynamic_sigma_max"), self._param("dynamic_idle_after_s"),
+            self._param("dynamic_idle_wait_s"),
         )  # fmt: skip
 
     def _family(self) -> str:
