@@ -68,6 +68,11 @@ TOWER_PARAMS = {
     # joint move to the tower then dipped 4 cm and swept the held block into the next block
     # on the ring, off the turntable: red seed 1's missing twelfth block)
     "dynamic_lift_height": 0.16,
+    # [m] 1-sigma of a turntable block's predicted position at the grasp, at most, to reach for
+    # it (the seed's 15 mm): an open finger clears a centred block by 11 mm, and under the
+    # hardware profile the finger contacts came with intercepts of 6-8 mm; at 4 mm, seeds 0-19
+    # of both teams had none (blue 67,512, red 68,000; the last block 4 s later)
+    "dynamic_sigma_max": 0.004,
     "dynamic_commit_s": 10.0,  # [s] furthest an intercept may lie beyond the earliest time
     # asked; a later one is not waited for (look again: an unseen block may come sooner)
     # [m] camera to a static block's centre for a second look straight down at it before the
