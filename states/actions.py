@@ -133,6 +133,8 @@ def scan(c: Context) -> str:
     if reason:
         bb.stop_reason = reason
         return "stop"
+    if st.dynamic_first(bb) and st.go_dynamic(bb):  # the static blocks wait; later, scanned
+        return "cleared"
     if bb.rescan or not bb.detections:
         known = {n for n, d in bb.detections.items() if d.kind == "static"}
         bb.detections = dict(sk.scan(st.scan_poses(), st.scan_frames, c.deadline))
@@ -522,6 +524,17 @@ def _earliest_intercept(c: Context, plan: DynamicPlan, names: list[str]):
     return None
 
 
+def _end_dynamic(c: Context, reason: str) -> str:
+    """Where the dynamic phase ends, for `reason`: to the static blocks when it came first and
+    the strategy turns to them ("cleared"), else the match ("stop", for `reason`)."""
+    turn = c.strategy.turn_static(c.bb, math.inf)
+    if turn:
+        c.bb.stop_reason, c.bb.static_turn = "", f"{turn} ({reason})"
+        return "cleared"
+    c.bb.stop_reason = reason
+    return "stop"
+
+
 def dynamic_wait(c: Context) -> str:
     """Watch the turntable from the hover pose until a block comes within reach; go to the
     pre-grasp above where it will be and wait there until the timed descent is due."""
@@ -529,13 +542,12 @@ def dynamic_wait(c: Context) -> str:
     reason = st.should_stop(bb)
     plan = None if reason else st.dynamic(bb)
     if plan is None:
-        bb.stop_reason = reason or "the strategy ends the dynamic phase"
-        return "stop"
+        return _end_dynamic(c, reason or "the strategy ends the dynamic phase")
     try:
         q_hover = sk.ik(plan.T_hover, plan.q_seed)
     except PLAN_ERRORS as err:
-        bb.stop_reason = f"turntable watching pose unreachable: {type(err).__name__}: {err}"
-        return "stop"
+        return _end_dynamic(c, f"turntable watching pose unreachable: {type(err).__name__}: "
+                               f"{err}")
     if bb.dynamic_attempts >= plan.attempts:  # reset: every turntable block may be tried again
         bb.dynamic_attempts = 0
         for name in [n for n in bb.attempts if n.endswith("_dynamic")]:
@@ -551,7 +563,13 @@ def dynamic_wait(c: Context) -> str:
         if any(d.kind == "dynamic" and d.t >= look_t and n not in bb.tower_blocks
                for n, d in seen.items()):
             bb.turntable_seen_t = sk.time()
-        idle = sk.time() - bb.turntable_seen_t >= plan.idle_after_s
+        bb.now = sk.time()
+        idle_s = bb.now - bb.turntable_seen_t
+        turn = st.turn_static(bb, idle_s)
+        if turn:
+            bb.static_turn = turn
+            return "cleared"
+        idle = idle_s >= plan.idle_after_s
         frames, wait_s = (1, plan.idle_wait_s) if idle else (plan.look_frames, plan.wait_s)
         stall = turntable_stalled(c)
         if stall:  # nothing of ours should touch it: stay back at the hover, watch afresh
@@ -564,8 +582,7 @@ def dynamic_wait(c: Context) -> str:
             break
         next_look = sk.time() + wait_s + frames * plan.look_interval_s
         if next_look >= min(c.deadline, bb.match_end):
-            bb.stop_reason = "no dynamic block comes within reach"
-            return "stop"
+            return _end_dynamic(c, "no dynamic block comes within reach")
         sk.wait(wait_s, c.deadline)
     grasp, q_pre, q_above = found
     try:
@@ -574,11 +591,10 @@ def dynamic_wait(c: Context) -> str:
         path = ([sk.q()] + ([] if q_above is None else [q_above]) + [q_pre, q_grasp, q_lift]
                 + _place_path(c, "dynamic", q_lift)[1:])
     except PLAN_ERRORS as err:
-        bb.stop_reason = f"dynamic cycle unreachable: {type(err).__name__}: {err}"
-        return "stop"
+        return _end_dynamic(c, f"dynamic cycle unreachable: {type(err).__name__}: {err}")
     estimate = _estimate(c, path, grippers=3, extra_s=max(0.0, grasp.t_arrive - sk.time()))
     if not _fits(c, estimate, f"a dynamic cycle on {grasp.name}"):
-        return "stop"
+        return _end_dynamic(c, bb.stop_reason)
     _to_pregrasp(c, grasp, q_pre, q_above)
     descent_s = sk.line_duration(sk.q(), grasp.T_grasp)
     sk.wait_until(grasp.t_arrive - descent_s - DESCENT_SLACK_S, c.deadline)

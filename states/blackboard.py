@@ -71,6 +71,7 @@ class Blackboard:
     # {"block", "t" [s], "seen", "shift_mm": how far it moved the grasp point}
     close_looks: list[dict] = field(default_factory=list)
     turntable_seen_t: float | None = None  # [s] a turntable block last in view (from the watch)
+    static_turn: str = ""  # why a dynamic phase that came first gave way to the static blocks
 
     @property
     def time_left(self) -> float:
@@ -99,6 +100,7 @@ class Blackboard:
             "holding": self.holding,
             "stop_reason": self.stop_reason,
             "recoveries": self.recoveries,
+            "static_turn": self.static_turn,
             "calibration": self.calibration,
             "close_looks": list(self.close_looks),
             "detections": {

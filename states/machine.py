@@ -10,9 +10,11 @@ A trigger is the outcome of a state's action (see `states.controller`):
   ok      the action did what it should        found    Scan chose a block
   held    the fingers hold a block             missed   the fingers closed on nothing
   skip    the block cannot be reached (IK)     lost     the block is gone from the detections
-  cleared no static block left: go dynamic     stuck    the fingers did not release
-  fail    an error or a deadline: Recover      timeup   the match is over, nothing held
-  stop    the strategy or Recover ends it
+  stuck   the fingers did not release          fail     an error or a deadline: Recover
+  timeup  the match is over, nothing held      stop     the strategy or Recover ends it
+  cleared this phase is done and the other's blocks wait: Scan turns dynamic (no static block
+          left, or the strategy plays the turntable first), DynamicWait turns static (after
+          a dynamic phase that came first)
   rescan, wait, placestatic, placedynamic      Recover's decisions: back to Static (re-scan),
           to Dynamic (wait again), or place the block still held
 """
@@ -90,6 +92,7 @@ TRANSITIONS: list[tuple[str, str, str]] = [
     ("stop",    "Static_Scan",         "Done"),
     *cycle("Static"),
     ("ok",      "Dynamic_DynamicWait", "Dynamic_Grasp"),
+    ("cleared", "Dynamic_DynamicWait", "Static"),
     ("stop",    "Dynamic_DynamicWait", "Done"),
     *cycle("Dynamic"),
     ("rescan",  "Recover",             "Static"),

@@ -164,6 +164,19 @@ class Strategy(ABC):
         s = self.settings
         return not s.strategy.static_only and s.arena.dynamic_count > 0
 
+    def dynamic_first(self, bb: Blackboard) -> bool:
+        """Whether Scan turns to the turntable before taking any static block (they wait on
+        our own platform; the turntable's blocks are shared with the other robot). By
+        default never."""
+        return False
+
+    def turn_static(self, bb: Blackboard, idle_s: float) -> str:
+        """A reason for DynamicWait to leave the dynamic phase for the static blocks now, or ""
+        to stay: asked only while the dynamic phase came first, after each look (`idle_s` [s]:
+        how long no turntable block has been in view) and where it would end the match
+        (idle_s infinite). By default never."""
+        return ""
+
     # -- time and stopping -----------------------------------------------------------------
     def budget(self, state: str) -> float:
         """[s] the deadline of a state (its name inside its phase), from entering it."""

@@ -411,3 +411,51 @@ def test_the_hand_stays_clear_of_the_next_block_while_it_is_still_down(monkeypat
     monkeypatch.setattr(tower_module, "NEIGHBOUR_DWELL_S", 0.0)
     st, g, others = chosen()
     assert _gap_later(st, g, others, predict, 2.0) < NEIGHBOUR_CLEARANCE, "the case bites"
+
+
+@pytest.mark.parametrize("mode, opponent, first", [
+    ("contested", "still", False), ("contested", "absent", False), ("contested", "seed", True),
+    ("always", "still", True), ("never", "seed", False)])
+def test_dynamic_first_by_mode_and_opponent(mode, opponent, first):
+    """"dynamic_first": "contested" (the default) plays the turntable first only head to head
+    (the other robot plays a strategy); "always" and "never" regardless."""
+    s = Settings(team="blue")
+    s.opponent.strategy = opponent
+    if mode != TOWER_PARAMS["dynamic_first"]:
+        s.strategy.params["dynamic_first"] = mode
+    st = TowerStrategy(s)
+    bb = blackboard_at(0)
+    assert st.dynamic_first(bb) is first
+    assert st.turn_static(bb, 0.0) == ""
+
+
+def test_an_unknown_dynamic_first_mode_is_refused_by_name():
+    s = Settings(team="blue")
+    s.strategy.params["dynamic_first"] = "sometimes"
+    with pytest.raises(ValueError, match="dynamic_first.*'sometimes'.*contested, always, never"):
+        TowerStrategy(s)
+
+
+def test_dynamic_first_gives_way_to_the_static_blocks_once():
+    """Dynamic first, the turntable gives way to the static blocks after "dynamic_first_idle_s"
+    with nothing in view, or with "static_reserve_s" of the match left, or when it can offer
+    nothing more; after that, neither dynamic first nor a second dynamic phase."""
+    def fresh():
+        s = Settings(team="blue")
+        s.strategy.params["dynamic_first"] = "always"
+        return TowerStrategy(s)
+
+    bb = blackboard_at(0)
+    bb.now = 100.0  # of 240 s
+    st = fresh()
+    assert st.turn_static(bb, 19.9) == ""
+    assert st.turn_static(bb, 20.0) == "no turntable block in view for 20 s"
+    assert not st.dynamic_first(bb) and not st.go_dynamic(bb)
+    assert st.turn_static(bb, math.inf) == "", "only once"
+    bb.now = 180.0
+    st = fresh()
+    assert st.turn_static(bb, 0.0) == "60 s of the match kept for the static blocks"
+    st = fresh()
+    bb.now = 10.0
+    assert st.turn_static(bb, math.inf) == "the dynamic phase ends"
+    assert fresh().go_dynamic(bb)

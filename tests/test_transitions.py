@@ -172,13 +172,15 @@ WITH_DYNAMIC = {"cube0_static": block_pose(*STATIC_XY), "cube8_dynamic": ring_bl
 
 def play(blocks=STATIC_BLOCK, *, dynamic: bool = False, duration: float | None = None,
          robot_cls=FakeRobot, perception_cls=FakePerception, perception_kw=None,
-         dynamic_count: int | None = None, **robot_kw) -> Played:
+         dynamic_count: int | None = None, strategy: str = "seed", params=None,
+         **robot_kw) -> Played:
     duration = duration if duration is not None else (DYNAMIC_S if dynamic else STATIC_S)
     s = Settings(team="blue")
     if dynamic_count is not None:  # the arena's turntable blocks, as the rules say
         s.arena.dynamic_count = dynamic_count
     s.match.duration_s = duration
     s.strategy.static_only = not dynamic
+    s.strategy.params.update(params or {})
     world = FakeWorld(blocks, turntable_xy=TURNTABLE_XY if dynamic else None)
     robot = robot_cls(world, **robot_kw)
     perception = perception_cls(world, **(perception_kw or {}))
@@ -196,7 +198,7 @@ def play(blocks=STATIC_BLOCK, *, dynamic: bool = False, duration: float | None =
         if hook is not None:
             hook(record, stacked)
 
-    result = run_match(robot, perception, s, get_strategy("seed")(s), duration,
+    result = run_match(robot, perception, s, get_strategy(strategy)(s), duration,
                        on_transition=on_transition)
     return Played(result, world, robot, perception, executes_at, tcp_z_at, width_at, frames_at)
 
@@ -331,6 +333,38 @@ def test_static_then_a_turning_block_stacked_by_a_timed_descent(played):
     assert p.on_tower("cube8_dynamic", 1), p.world.blocks["cube8_dynamic"][:3, 3]
     assert p.edges[-1] == ("Dynamic_DynamicWait", "stop", "Done")
     assert "no dynamic block" in p.bb.stop_reason and p.robot.closes == 2
+
+
+@scenario("dynamic first", ("Static_Scan", "cleared", "Dynamic_DynamicWait"),
+          ("Dynamic_DynamicWait", "cleared", "Static_Scan"))
+def _():
+    return play(WITH_DYNAMIC, dynamic=True, duration=150.0, strategy="tower",
+                params={"dynamic_first": "always"})
+
+
+def test_dynamic_first_plays_the_turntable_then_the_static_blocks_on_top(played):
+    """`tower` with "dynamic_first": Scan turns to the turntable before any static block (no
+    camera frame, no motion in between); once no turntable block has been in view for
+    "dynamic_first_idle_s", DynamicWait turns to the static blocks: Scan looks again, the
+    static block goes on top of the dynamic one, and with nothing left the match stops (no
+    second dynamic phase)."""
+    p = played("dynamic first")
+    i = p.edges.index(("Static_Scan", "cleared", "Dynamic_DynamicWait"))
+    assert p.edges[i - 1] == ("Calibrate", "ok", "Static_Scan")
+    assert p.frames_at[i] == p.frames_at[i - 1] and p.executes_at[i] == p.executes_at[i - 1]
+    j = p.edges.index(("Dynamic_DynamicWait", "cleared", "Static_Scan"))
+    assert p.bb.tower_blocks[:1] == ["cube8_dynamic"] and j > p.entered("Dynamic_Place_Retreat")
+    assert p.bb.static_turn.startswith("no turntable block in view for 2"), p.bb.static_turn
+    assert p.after(("Dynamic_DynamicWait", "cleared", "Static_Scan")) == (
+        "Static_Scan", "found", "Static_Grasp_Approach")
+    assert p.frames_at[j + 1] > p.frames_at[j], "the static blocks are scanned afresh"
+    assert p.bb.tower_blocks == ["cube8_dynamic", "cube0_static"]
+    z = PLATFORM_TOP + BLOCK / 2
+    assert abs(p.world.blocks["cube8_dynamic"][2, 3] - z) < LEVEL_TOL
+    assert abs(p.world.blocks["cube0_static"][2, 3] - (z + BLOCK)) < LEVEL_TOL
+    assert p.edges[-1] == ("Static_Scan", "stop", "Done")
+    assert p.bb.stop_reason == "no static block left"
+    assert sum(e[2] == "Dynamic_DynamicWait" and e[1] == "cleared" for e in p.edges) == 1
 
 
 @scenario("every turntable block carried off")

@@ -49,6 +49,7 @@ EDGE_SAMPLES = 9  # [1] points per box edge when measuring box-to-box clearance
 PLACE_SLACK = 0.01  # [m] a place must also reach this much above its level's height
 MAX_LEVELS = 12  # [blocks] 4 static + 8 dynamic
 WATCH_STEP_DEG = 5.0  # [deg] steps of the watching point toward the base point, out of reach
+DYNAMIC_FIRST_MODES = ("contested", "always", "never")
 YAW_SAMPLES = tuple(math.radians(d) for d in (0.0, 22.5, 45.0, 67.5))  # [rad] block yaws
 TOWER_PARAMS = {
     "tower_x": 0.50,  # [m] tower centre, base x (goal platform centre at 0.562)
@@ -89,6 +90,15 @@ TOWER_PARAMS = {
     # short of the block's centre along the approach until it is. 12 mm was used up under the
     # hardware profile (the hand's body came down on the target block's top edge, fingers open)
     "hand_clearance": 0.012,
+    # when to play the turntable before the static blocks: "contested" (only head to head: the
+    # other robot takes turntable blocks too, our static ones wait on our own platform),
+    # "always" or "never". The dynamic blocks then form the tower's bottom and the static ones
+    # go on top, as far as a top-down place reaches (level 7)
+    "dynamic_first": "contested",
+    # [s] dynamic first: the static blocks' turn once no turntable block has been in view this
+    # long (the turntable emptied), or once only "static_reserve_s" of the match is left
+    "dynamic_first_idle_s": 20.0,
+    "static_reserve_s": 60.0,
     "top_follow_gain": 0.5,  # [1] share of the top's offset from the column a place follows:
     # all of it would let a steady in-hand offset (a dynamic grasp closes on a moving block)
     # add up level by level; half keeps the tower within twice that offset of the column
@@ -196,6 +206,13 @@ class TowerStrategy(SeedStrategy):
         self._coverage: dict[float, float] = {}  # lean -> ring coverage
         self._q_hover: np.ndarray | None = None  # IK of the watching pose, once dynamic
         self._neighbours = None  # () -> other turntable blocks' poses, during an intercept
+        mode = str(self._tparam("dynamic_first"))
+        if mode not in DYNAMIC_FIRST_MODES:
+            raise ValueError(f"strategy.params.dynamic_first: {mode!r} is not one of "
+                             f"{', '.join(DYNAMIC_FIRST_MODES)}")
+        self._dynamic_first = mode == "always" or (mode == "contested"
+                                                   and settings.opponent.plays)
+        self._dynamic_done = False  # a dynamic phase that came first has ended
 
     def _tparam(self, key: str):
         return self.settings.strategy.params.get(key, TOWER_PARAMS[key])
@@ -338,6 +355,34 @@ class TowerStrategy(SeedStrategy):
             return super().seed_for(T_base_tcp)
         finally:
             self._q_hover = q_hover
+
+    # -- the order of the phases -----------------------------------------------------------
+    def dynamic_first(self, bb: Blackboard) -> bool:
+        """Head to head (by default): the turntable before the static blocks, once."""
+        return self._dynamic_first
+
+    def go_dynamic(self, bb: Blackboard) -> bool:
+        """The seed's, but never again after a dynamic phase that came first."""
+        return super().go_dynamic(bb) and not self._dynamic_done
+
+    def turn_static(self, bb: Blackboard, idle_s: float) -> str:
+        """Dynamic first: leave the turntable for the static blocks when it can offer nothing
+        more (`idle_s` infinite), when no turntable block has been in view for
+        "dynamic_first_idle_s", or when only "static_reserve_s" of the match is left; "" to
+        stay (and always when the dynamic phase did not come first)."""
+        if not self._dynamic_first:
+            return ""
+        idle_max, reserve = self._param("dynamic_first_idle_s"), self._param("static_reserve_s")
+        if math.isinf(idle_s):
+            reason = "the dynamic phase ends"
+        elif idle_s >= idle_max:
+            reason = f"no turntable block in view for {idle_s:.0f} s"
+        elif bb.time_left <= reserve:
+            reason = f"{reserve:.0f} s of the match kept for the static blocks"
+        else:
+            return ""
+        self._dynamic_first, self._dynamic_done = False, True
+        return reason
 
     def dynamic(self, bb: Blackboard):
         if self.level_plan(bb.tower_count(self.block)) is None:
