@@ -14,6 +14,11 @@ hand's underside (at HAND_REACH behind the TCP along its z: 2 mm short of touchi
 degrees with the TCP at the block centre), so a leaning grasp holds the block shallower, the
 TCP short of its centre along the approach, until the edge is "hand_clearance" from the hand.
 
+Head to head ("dynamic_first": "contested", the default) the turntable comes first: its
+blocks are shared with the other robot, ours on the static platform wait. The dynamic blocks
+then form the tower's bottom, and the static ones go on top as far as a top-down place
+reaches (level 7) once the turntable has nothing more to offer.
+
 Tunables: TOWER_PARAMS (and the seed's DYNAMIC_PARAMS), each overridable in
 `strategy.params`.
 """
