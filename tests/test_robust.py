@@ -12,9 +12,11 @@ import numpy as np
 import pytest
 
 from motion import kinematics, panda
+from motion.trajectory import TrajectoryError
 from settings.model import Settings
 from states import actions
 from states.controller import run_match
+from states.skills import Skills
 from states.strategies import get_strategy
 from test_machine import STATIC_XY, TURNTABLE_XY, on_tower, ring_block, triggers
 from test_skills import TURNTABLE_SPEED, FakePerception, FakeRobot, FakeWorld, block_pose
@@ -249,6 +251,19 @@ class PathRecordingRobot(FakeRobot):
         return super().execute(trajectory, deadline, stop_on_contact)
 
 
+def _approach_off_line(robot: PathRecordingRobot, result) -> float:
+    """[m] how far the one move that ended at the final grasp's pre-grasp (from over 2 cm
+    away) strayed from the straight line between its ends."""
+    pre = result.blackboard.grasp.T_pregrasp[:3, 3]
+    approaches = [P for P in robot.paths
+                  if np.linalg.norm(P[-1] - pre) < 1e-4 and np.linalg.norm(P[0] - pre) > 0.02]
+    assert len(approaches) == 1, f"{len(approaches)} moves end at the pre-grasp"
+    P = approaches[0]
+    chord = (P[-1] - P[0]) / np.linalg.norm(P[-1] - P[0])
+    off = P - P[0] - np.outer((P - P[0]) @ chord, chord)
+    return float(np.linalg.norm(off, axis=1).max())
+
+
 def test_the_approach_after_a_close_look_is_a_straight_line():
     """From the close look the hand goes straight to the pre-grasp (a TCP line): the joint move
     there could swing through another IK branch (hardware red seed 14: the fingertips dipped
@@ -259,14 +274,7 @@ def test_the_approach_after_a_close_look_is_a_straight_line():
     robot = PathRecordingRobot(world)
     result = run_match(robot, FarSightedPerception(world), s, get_strategy("tower")(s), 240.0)
     assert result.blackboard.close_looks and result.stacked["static"] == 1
-    pre = result.blackboard.grasp.T_pregrasp[:3, 3]
-    approaches = [P for P in robot.paths
-                  if np.linalg.norm(P[-1] - pre) < 1e-4 and np.linalg.norm(P[0] - pre) > 0.02]
-    assert len(approaches) == 1, f"{len(approaches)} moves end at the pre-grasp"
-    P = approaches[0]
-    chord = (P[-1] - P[0]) / np.linalg.norm(P[-1] - P[0])
-    off = P - P[0] - np.outer((P - P[0]) @ chord, chord)
-    assert np.linalg.norm(off, axis=1).max() < 1e-3, "the approach leaves the straight line"
+    assert _approach_off_line(robot, result) < 1e-3, "the approach leaves the straight line"
 
 
 class FrameClock(AgingPerception):
@@ -303,3 +311,25 @@ def test_an_empty_turntable_is_watched_lazily_until_a_block_comes():
     assert first < 100.0 + 4.0 + 0.01
     grasped = next(r["t"] for r in result.transitions if r["dest"] == "Dynamic_Grasp_Approach")
     assert first <= grasped < first + 4.0, "taken from the first look that sees it"
+
+
+def test_a_close_look_whose_line_down_is_unplannable_approaches_by_a_joint_move(monkeypatch):
+    """When the straight line from the close look to the pre-grasp cannot be planned, the
+    approach falls back to the joint move (gated like any other) and the block is taken."""
+    line = Skills.move_line
+    refused = []
+
+    def move_line(self, T_goal, deadline, what="line"):
+        if what == "approach from the close look":
+            refused.append(what)
+            raise TrajectoryError("line unreachable (test)")
+        return line(self, T_goal, deadline, what)
+
+    monkeypatch.setattr(Skills, "move_line", move_line)
+    name = "cube0_static"
+    s = _settings()
+    world = FakeWorld({name: block_pose(*STATIC_XY)})
+    robot = PathRecordingRobot(world)
+    result = run_match(robot, FarSightedPerception(world), s, get_strategy("tower")(s), 240.0)
+    assert refused and result.stacked["static"] == 1 and robot.closes == 1
+    assert _approach_off_line(robot, result) > 0.01, "a joint move, not the line"
