@@ -14,7 +14,6 @@ import pytest
 from motion import kinematics, panda
 from motion.trajectory import TrajectoryError
 from settings.model import Settings
-from states import actions
 from states.controller import run_match
 from states.skills import Skills
 from states.strategies import get_strategy
