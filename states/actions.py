@@ -558,10 +558,11 @@ def dynamic_wait(c: Context) -> str:
         bb.turntable_seen_t = sk.time()
     frames, wait_s = plan.look_frames, plan.wait_s
     while True:
-        look_t = sk.time()
+        look_t, lazy = sk.time(), frames < plan.look_frames
         seen = sk.watch(frames, plan.look_interval_s, c.deadline)
-        if any(d.kind == "dynamic" and d.t >= look_t and n not in bb.tower_blocks
-               for n, d in seen.items()):
+        in_view = any(d.kind == "dynamic" and d.t >= look_t and n not in bb.tower_blocks
+                      for n, d in seen.items())
+        if in_view:
             bb.turntable_seen_t = sk.time()
         bb.now = sk.time()
         idle_s = bb.now - bb.turntable_seen_t
@@ -571,6 +572,8 @@ def dynamic_wait(c: Context) -> str:
             return "cleared"
         idle = idle_s >= plan.idle_after_s
         frames, wait_s = (1, plan.idle_wait_s) if idle else (plan.look_frames, plan.wait_s)
+        if lazy and in_view:  # one frame is no track to reach for: look again, fully, now
+            continue
         stall = turntable_stalled(c)
         if stall:  # nothing of ours should touch it: stay back at the hover, watch afresh
             _fail(c, f"{stall}: holding back at the watching pose, tracks forgotten")

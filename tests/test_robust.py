@@ -291,8 +291,8 @@ class FrameClock(AgingPerception):
 def test_an_empty_turntable_is_watched_lazily_until_a_block_comes():
     """A turntable block out of view until t = 100 s: after "dynamic_idle_after_s" (30 s) with
     nothing in view, DynamicWait takes one frame every "dynamic_idle_wait_s" (4 s) instead of
-    3 frames every 1.5 s (0.25 s apart, then 1 s); the first look that sees the block again
-    leads to its intercept."""
+    3 frames every 1.5 s (0.25 s apart, then 1 s); the first look that sees the block again is
+    followed at once by a full look, and the block is taken (never from a one-frame track)."""
     s = _settings(static_only=False, duration=180.0)
     world = FakeWorld({"cube8_dynamic": ring_block(40.0)}, turntable_xy=TURNTABLE_XY)
     perception = FrameClock(world, blind=(0.0, 100.0))
@@ -309,7 +309,9 @@ def test_an_empty_turntable_is_watched_lazily_until_a_block_comes():
     first = ft[ft >= 100.0][0]  # the first frame that can see it
     assert first < 100.0 + 4.0 + 0.01
     grasped = next(r["t"] for r in result.transitions if r["dest"] == "Dynamic_Grasp_Approach")
-    assert first <= grasped < first + 4.0, "taken from the first look that sees it"
+    assert first <= grasped < first + 4.0, "taken soon after the first look that sees it"
+    assert np.count_nonzero((ft >= first) & (ft < grasped)) >= 1 + 3, \
+        "not reached for from a one-frame look: a full look first"
 
 
 def test_a_close_look_whose_line_down_is_unplannable_approaches_by_a_joint_move(monkeypatch):
