@@ -448,8 +448,9 @@ def test_dynamic_first_gives_way_to_the_static_blocks_once():
     bb = blackboard_at(0)
     bb.now = 100.0  # of 240 s
     st = fresh()
-    assert st.turn_static(bb, 19.9) == ""
-    assert st.turn_static(bb, 20.0) == "no turntable block in view for 20 s"
+    idle = TOWER_PARAMS["dynamic_first_idle_s"]
+    assert st.turn_static(bb, idle - 0.1) == ""
+    assert st.turn_static(bb, idle) == f"no turntable block in view for {idle:.0f} s"
     assert not st.dynamic_first(bb) and not st.go_dynamic(bb)
     assert st.turn_static(bb, math.inf) == "", "only once"
     bb.now = 180.0

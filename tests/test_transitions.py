@@ -354,7 +354,7 @@ def test_dynamic_first_plays_the_turntable_then_the_static_blocks_on_top(played)
     assert p.frames_at[i] == p.frames_at[i - 1] and p.executes_at[i] == p.executes_at[i - 1]
     j = p.edges.index(("Dynamic_DynamicWait", "cleared", "Static_Scan"))
     assert p.bb.tower_blocks[:1] == ["cube8_dynamic"] and j > p.entered("Dynamic_Place_Retreat")
-    assert p.bb.static_turn.startswith("no turntable block in view for 2"), p.bb.static_turn
+    assert p.bb.static_turn.startswith("no turntable block in view for 4"), p.bb.static_turn
     assert p.after(("Dynamic_DynamicWait", "cleared", "Static_Scan")) == (
         "Static_Scan", "found", "Static_Grasp_Approach")
     assert p.frames_at[j + 1] > p.frames_at[j], "the static blocks are scanned afresh"

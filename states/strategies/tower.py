@@ -101,8 +101,10 @@ TOWER_PARAMS = {
     # go on top, as far as a top-down place reaches (level 7)
     "dynamic_first": "contested",
     # [s] dynamic first: the static blocks' turn once no turntable block has been in view this
-    # long (the turntable emptied), or once only "static_reserve_s" of the match is left
-    "dynamic_first_idle_s": 20.0,
+    # long (the turntable emptied: its 8 blocks pass the arc about 15 s apart, and waiting
+    # costs little, the static blocks take about 15 s), or once only "static_reserve_s" of
+    # the match is left
+    "dynamic_first_idle_s": 40.0,
     "static_reserve_s": 60.0,
     "top_follow_gain": 0.5,  # [1] share of the top's offset from the column a place follows:
     # all of it would let a steady in-hand offset (a dynamic grasp closes on a moving block)
