@@ -304,6 +304,14 @@ def transit(c: Context) -> str:
         T = place.T_preplace
         grasp = GraspPlan(c.bb.holding or "unknown", kind, T, T, T, place.q_seed)
         c.cycle = Cycle(grasp, place.q_seed, 0.0, place)
+    if place.rise_to is not None:
+        T = kinematics.forward(c.skills.q())
+        if T[2, 3] < place.rise_to:
+            T[2, 3] = place.rise_to
+            try:
+                c.skills.move_line(T, c.deadline, "up before the transit")
+            except PLAN_ERRORS:
+                pass  # out of reach straight up: the joint move, gated like any other
     c.skills.move_joints(c.skills.ik(place.T_preplace, place.q_seed), c.deadline, "transit")
     return "ok"
 

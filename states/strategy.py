@@ -44,6 +44,9 @@ class PlacePlan:
     T_place: np.ndarray  # (4, 4) TCP when opening
     T_retreat: np.ndarray  # (4, 4) TCP after backing off (the tower is looked at from here)
     q_seed: np.ndarray  # (7,) [rad] IK seed for the pre-place
+    # [m] base z the TCP first rises to, straight up, before the joint move to the pre-place
+    # (a tall tower the joint move would sweep through from below); None: no rise
+    rise_to: float | None = None
 
 
 @dataclass(frozen=True)

@@ -429,6 +429,18 @@ def test_dynamic_first_by_mode_and_opponent(mode, opponent, first):
     assert st.turn_static(bb, 0.0) == ""
 
 
+def test_a_static_block_placed_on_dynamic_ones_rises_before_the_transit():
+    """A static place rises straight up to its pre-place height first once dynamic blocks are
+    on the tower (dynamic first); otherwise, and for a dynamic place, no rise."""
+    st = strategy()
+    bb = blackboard_at(5)
+    assert st.place(bb, "static").rise_to is None
+    bb.stacked = {"static": 0, "dynamic": 5}
+    plan = st.place(bb, "static")
+    assert plan.rise_to == pytest.approx(plan.T_preplace[2, 3], abs=1e-12)
+    assert st.place(bb, "dynamic").rise_to is None
+
+
 def test_an_unknown_dynamic_first_mode_is_refused_by_name():
     s = Settings(team="blue")
     s.strategy.params["dynamic_first"] = "sometimes"

@@ -358,6 +358,8 @@ def test_dynamic_first_plays_the_turntable_then_the_static_blocks_on_top(played)
     assert p.after(("Dynamic_DynamicWait", "cleared", "Static_Scan")) == (
         "Static_Scan", "found", "Static_Grasp_Approach")
     assert p.frames_at[j + 1] > p.frames_at[j], "the static blocks are scanned afresh"
+    k = p.entered("Static_Place_Transit")
+    assert p.executes_at[k + 1] - p.executes_at[k] == 2, "straight up, then the joint move"
     assert p.bb.tower_blocks == ["cube8_dynamic", "cube0_static"]
     z = PLATFORM_TOP + BLOCK / 2
     assert abs(p.world.blocks["cube8_dynamic"][2, 3] - z) < LEVEL_TOL

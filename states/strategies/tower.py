@@ -25,6 +25,7 @@ Tunables: TOWER_PARAMS (and the seed's DYNAMIC_PARAMS), each overridable in
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -469,14 +470,22 @@ class TowerStrategy(SeedStrategy):
             T = T.copy()
             T[:2, 3] += d
             poses.append(T)
-        return PlacePlan(plan.tower_xy, *poses, self.seed_for(poses[0]))
+        return dataclasses.replace(plan, T_preplace=poses[0], T_place=poses[1],
+                                   T_retreat=poses[2], q_seed=self.seed_for(poses[0]))
 
     def close_look(self, bb: Blackboard, plan: GraspPlan) -> float | None:
         d = float(self._tparam("static_look_distance"))
         return d if d > 0 else None
 
     def place(self, bb: Blackboard, kind: str) -> PlacePlan:
-        return self._over_top(bb, self._place(bb, kind))
+        """The place over the measured top; a static block on dynamic ones (dynamic first: a
+        tall tower) rises straight up to its pre-place height before the transit: head to
+        head, blue seeds 0 and 9, the hand touched a dynamic block of the tower during the
+        joint move there from the static platform's lift height."""
+        plan = self._over_top(bb, self._place(bb, kind))
+        if kind == "static" and bb.stacked.get("dynamic", 0) > 0:
+            plan = dataclasses.replace(plan, rise_to=float(plan.T_preplace[2, 3]))
+        return plan
 
     def _place(self, bb: Blackboard, kind: str) -> PlacePlan:
         if kind != "dynamic":
