@@ -431,14 +431,21 @@ def test_dynamic_first_by_mode_and_opponent(mode, opponent, first):
 
 def test_a_static_block_placed_on_dynamic_ones_rises_before_the_transit():
     """A static place rises straight up to its pre-place height first once dynamic blocks are
-    on the tower (dynamic first); otherwise, and for a dynamic place, no rise."""
+    on the tower (dynamic first), and backs off 0.15 m above its place (0.12 where that is
+    out of reach); otherwise, and for a dynamic place, no rise."""
     st = strategy()
     bb = blackboard_at(5)
     assert st.place(bb, "static").rise_to is None
     bb.stacked = {"static": 0, "dynamic": 5}
     plan = st.place(bb, "static")
     assert plan.rise_to == pytest.approx(plan.T_preplace[2, 3], abs=1e-12)
+    assert plan.T_retreat[2, 3] - plan.T_place[2, 3] == pytest.approx(0.15, abs=1e-12)
+    np.testing.assert_allclose(plan.T_retreat[:3, :3], plan.T_place[:3, :3], atol=1e-12)
     assert st.place(bb, "dynamic").rise_to is None
+    bb = blackboard_at(7)
+    bb.stacked = {"static": 0, "dynamic": 7}
+    plan = st.place(bb, "static")  # 0.15 m above level 7 is out of reach
+    assert plan.T_retreat[2, 3] - plan.T_place[2, 3] == pytest.approx(0.12, abs=1e-12)
 
 
 def test_an_unknown_dynamic_first_mode_is_refused_by_name():

@@ -53,6 +53,10 @@ NEIGHBOUR_CLEARANCE = 0.015  # [m] kept between the hand and every other turntab
 NEIGHBOUR_DWELL_S = 2.0
 EDGE_SAMPLES = 9  # [1] points per box edge when measuring box-to-box clearance
 PLACE_SLACK = 0.01  # [m] a place must also reach this much above its level's height
+# [m] a static block placed on dynamic ones (dynamic first) is backed off to the first of these
+# heights above its place that IK reaches: the joint move to the next static block starts above
+# the tower top (from 5 cm, red seed 4 head to head swept the block just placed off the tower)
+STATIC_TOP_RETREATS = (0.15, 0.12, 0.10)
 MAX_LEVELS = 12  # [blocks] 4 static + 8 dynamic
 WATCH_STEP_DEG = 5.0  # [deg] steps of the watching point toward the base point, out of reach
 DYNAMIC_FIRST_MODES = ("contested", "always", "never")
@@ -479,13 +483,28 @@ class TowerStrategy(SeedStrategy):
 
     def place(self, bb: Blackboard, kind: str) -> PlacePlan:
         """The place over the measured top; a static block on dynamic ones (dynamic first: a
-        tall tower) rises straight up to its pre-place height before the transit: head to
+        tall tower) rises straight up to its pre-place height before the transit (head to
         head, blue seeds 0 and 9, the hand touched a dynamic block of the tower during the
-        joint move there from the static platform's lift height."""
+        joint move there from the static platform's lift height) and backs off higher after
+        the release (STATIC_TOP_RETREATS)."""
         plan = self._over_top(bb, self._place(bb, kind))
         if kind == "static" and bb.stacked.get("dynamic", 0) > 0:
-            plan = dataclasses.replace(plan, rise_to=float(plan.T_preplace[2, 3]))
+            plan = dataclasses.replace(plan, rise_to=float(plan.T_preplace[2, 3]),
+                                       T_retreat=self._high_retreat(plan))
         return plan
+
+    def _high_retreat(self, plan: PlacePlan) -> np.ndarray:
+        """The place's pose raised by the first of STATIC_TOP_RETREATS that IK reaches (else
+        the plan's own retreat)."""
+        for dz in STATIC_TOP_RETREATS:
+            T = plan.T_place.copy()
+            T[2, 3] += dz
+            try:
+                kinematics.inverse(T, self.seed_for(T), margin=self.settings.safety.joint_margin)
+                return T
+            except IKError:
+                continue
+        return plan.T_retreat
 
     def _place(self, bb: Blackboard, kind: str) -> PlacePlan:
         if kind != "dynamic":
