@@ -135,8 +135,22 @@ def _load(args: argparse.Namespace) -> Settings:
     overrides = getattr(args, "overrides", None) or []
     cli = {name: getattr(args, name, None) for name in SETTINGS_OPTIONS}
     settings = load_settings(config, overrides, cli=cli)
-    opponent_settings(settings)  # the opponent's own settings fail now, not mid-match
+    theirs = opponent_settings(settings)  # the opponent's own settings fail now, not mid-match
+    _check_strategy(settings, "")
+    if theirs is not None:
+        _check_strategy(theirs, "opponent: ")
     return settings
+
+
+def _check_strategy(settings: Settings, prefix: str) -> None:
+    """Build the settings' strategy once, so that a bad `strategy.params` value (a strategy
+    raises ValueError naming it) is a settings error now, not a traceback mid-match."""
+    from states.strategies import get_strategy
+
+    try:
+        get_strategy(settings.strategy.name)(settings)
+    except ValueError as exc:
+        raise SettingsError([f"{prefix}{exc}"]) from None
 
 
 # --- the commands (the lead wires each to its implementation with a one-line change) ----------

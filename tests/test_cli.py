@@ -179,3 +179,13 @@ def test_franka_backend_off_the_lab_machine_is_one_clear_error():
     lines = done.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: backend franka:"), done.stderr
     assert "rospy" in lines[0] and "Traceback" not in done.stderr
+
+
+def test_a_bad_strategy_parameter_is_one_error_line(capsys, no_app_env):
+    """A strategy parameter the strategy refuses fails at load with one line naming it and
+    the values it takes (ours and the opponent's), before any match starts."""
+    err = _main_error(capsys, "--set", "strategy.params.dynamic_first=sometimes")
+    assert "strategy.params.dynamic_first: 'sometimes' is not one of contested, always, never" in err
+    err = _main_error(capsys, "--opponent", "tower",
+                      "--opponent-set", "strategy.params.dynamic_first=sometimes")
+    assert err.startswith("error: opponent: strategy.params.dynamic_first"), err
