@@ -222,9 +222,10 @@ class TowerStrategy(SeedStrategy):
         if mode not in DYNAMIC_FIRST_MODES:
             raise ValueError(f"strategy.params.dynamic_first: {mode!r} is not one of "
                              f"{', '.join(DYNAMIC_FIRST_MODES)}")
+        # the turntable before the static blocks; then done, once that dynamic phase ended
         self._dynamic_first = mode == "always" or (mode == "contested"
                                                    and settings.opponent.plays)
-        self._dynamic_done = False  # a dynamic phase that came first has ended
+        self._dynamic_done = False
 
     def _tparam(self, key: str):
         return self.settings.strategy.params.get(key, TOWER_PARAMS[key])
@@ -371,7 +372,7 @@ class TowerStrategy(SeedStrategy):
     # -- the order of the phases -----------------------------------------------------------
     def dynamic_first(self, bb: Blackboard) -> bool:
         """Head to head (by default): the turntable before the static blocks, once."""
-        return self._dynamic_first
+        return self._dynamic_first and not self._dynamic_done
 
     def go_dynamic(self, bb: Blackboard) -> bool:
         """The seed's, but never again after a dynamic phase that came first."""
@@ -382,7 +383,7 @@ class TowerStrategy(SeedStrategy):
         more (`idle_s` infinite), when no turntable block has been in view for
         "dynamic_first_idle_s", or when only "static_reserve_s" of the match is left; "" to
         stay (and always when the dynamic phase did not come first)."""
-        if not self._dynamic_first:
+        if not self.dynamic_first(bb):
             return ""
         idle_max, reserve = self._param("dynamic_first_idle_s"), self._param("static_reserve_s")
         if math.isinf(idle_s):
@@ -393,7 +394,7 @@ class TowerStrategy(SeedStrategy):
             reason = f"{reserve:.0f} s of the match kept for the static blocks"
         else:
             return ""
-        self._dynamic_first, self._dynamic_done = False, True
+        self._dynamic_done = True
         return reason
 
     def dynamic(self, bb: Blackboard):
@@ -417,16 +418,22 @@ class TowerStrategy(SeedStrategy):
         z = a.turntable_height + self.block / 2 + self._param("dynamic_watch_height")
         angle = self._param("dynamic_watch_angle_deg")
         steps = int(abs(angle) // WATCH_STEP_DEG)
+        poses = []
         for i in range(steps + 1):
             toward = math.atan2(-cy, -cx) + math.radians(angle * (1 - i / max(steps, 1)))
             x, y = cx + r * math.cos(toward), cy + r * math.sin(toward)
-            T = self.top_down((x, y, z), toward + math.pi)  # TCP x toward the centre
+            poses.append(self.top_down((x, y, z), toward + math.pi))  # TCP x toward the centre
+        return self._first_reachable(poses, poses[-1])
+
+    def _first_reachable(self, poses, otherwise: np.ndarray) -> np.ndarray:
+        """The first of the TCP poses IK reaches from the seed's IK seeds, else `otherwise`."""
+        for T in poses:
             try:
                 kinematics.inverse(T, self.seed_for(T), margin=self.settings.safety.joint_margin)
                 return T
             except IKError:
                 continue
-        return T
+        return otherwise
 
     def intercept(self, bb, names, predict, t_earliest, q_from, ik):
         """The seed's intercept with the lean chosen for the level the block will go on, and
@@ -496,15 +503,12 @@ class TowerStrategy(SeedStrategy):
     def _high_retreat(self, plan: PlacePlan) -> np.ndarray:
         """The place's pose raised by the first of STATIC_TOP_RETREATS that IK reaches (else
         the plan's own retreat)."""
+        raised = []
         for dz in STATIC_TOP_RETREATS:
             T = plan.T_place.copy()
             T[2, 3] += dz
-            try:
-                kinematics.inverse(T, self.seed_for(T), margin=self.settings.safety.joint_margin)
-                return T
-            except IKError:
-                continue
-        return plan.T_retreat
+            raised.append(T)
+        return self._first_reachable(raised, plan.T_retreat)
 
     def _place(self, bb: Blackboard, kind: str) -> PlacePlan:
         if kind != "dynamic":
