@@ -2,7 +2,7 @@
 
 The other team's controller has settings of its own - defaults, then `opponent.config` (a TOML
 file), then `opponent.overrides` (dotted.key=value) - for everything a team chooses: its
-strategy, limits, offsets, tolerances, safety margins, camera. What belongs to the world is
+strategy, limits, offsets, tolerances, safety margins, camera and its calibration. What belongs to the world is
 ours for both, whatever its sources say: the seed, the backend, the match clock, the arena, the
 simulator's physics and realism. The environment (`APP_*`) configures our side only.
 """
@@ -18,7 +18,9 @@ TEAM_REALISM = ("camera_translation_error",)
 
 OTHER_TEAM = {"blue": "red", "red": "blue"}
 # Top-level groups each team sets for itself; every other top-level field is the world's.
-PER_ROBOT = ("team", "robot", "offsets", "tolerances", "strategy", "safety", "opponent")
+# calibration: its own camera mount, as its controller knows it, and its own self-calibration.
+PER_ROBOT = ("team", "robot", "offsets", "tolerances", "strategy", "safety", "calibration",
+             "opponent")
 # sim fields that are the robot's own camera; the rest of sim is the world's physics.
 PER_ROBOT_SIM = ("camera_width", "camera_height", "camera_hfov_deg")
 

@@ -33,17 +33,23 @@ def test_result_by_points_then_tie_breakers():
 def test_opponent_settings_are_its_own_but_the_world_is_ours():
     """The opponent gets the other team, its strategy and its own overrides; seed, match clock,
     arena and physics stay ours whatever its sources say."""
-    ours = load_settings(None, ["sim.charge_compute=false", "robot.velocity_scale=0.5"], env={},
+    ours = load_settings(None, ["sim.charge_compute=false", "robot.velocity_scale=0.5",
+                                "calibration.online=false",
+                                "calibration.translation=[0.01, 0.0, 0.0]"], env={},
                          cli={"seed": 7, "duration": 90.0, "opponent": "tower",
                               "opponent_overrides": ["robot.jerk_scale=0.2", "seed=3",
                                                      "match.duration_s=10",
-                                                     "sim.camera_width=400"]})
+                                                     "sim.camera_width=400",
+                                                     "calibration.budget_s=12"]})
     theirs = opponent_settings(ours)
     assert theirs.team == "red" and theirs.strategy.name == "tower"
     assert theirs.robot.jerk_scale == 0.2 and theirs.robot.velocity_scale == 1.0
     assert theirs.seed == 7 and theirs.match.duration_s == 90.0
     assert theirs.sim.charge_compute is False and theirs.sim.camera_width == 400
     assert ours.sim.camera_width == 800
+    # its camera mount is its own: our calibration (and our switching it off) is not its
+    assert theirs.calibration.online is True and theirs.calibration.translation == (0, 0, 0)
+    assert theirs.calibration.budget_s == 12.0 and ours.calibration.budget_s == 30.0
     assert theirs.opponent.strategy == ours.strategy.name  # it knows it plays against us
     assert opponent_settings(load_settings(None, [], env={})) is None  # still: nobody plays
 
