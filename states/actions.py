@@ -67,6 +67,7 @@ class Context(Protocol):
     deadline: float  # [s] backend time the current state must be done by
     placed: tuple[str, str] | None  # (name, kind) of the block just released
     held_recoveries: int  # [1] Recover entries with a block held since the last place
+    leave_z: float | None  # [m] after a place on a tall tower: the height to leave it at
 
 
 # -- helpers ------------------------------------------------------------------------------
@@ -126,6 +127,24 @@ def _best_effort(c: Context, what: str, act: Callable[[], object]) -> bool:
         return False
 
 
+def _leave_tower(c: Context, T_goal: np.ndarray) -> bool:
+    """After a place that rose to its pre-place height (a static block on the dynamic ones: a
+    tall tower), the hand leaves level: a straight TCP line at the retreat height to above
+    T_goal, turned as T_goal. A joint move from the retreat straight to a low goal swept the
+    forearm down across the tower's top (head to head, red seeds 0, 15 and 18: link 4 on the
+    top block, the tower down to one block). True when it moved; once per place."""
+    z, c.leave_z = c.leave_z, None
+    if z is None:
+        return False
+    T = np.array(T_goal, dtype=float)
+    T[2, 3] = max(z, T[2, 3])
+    try:
+        c.skills.move_line(T, c.deadline, "away from the tower, level")
+    except PLAN_ERRORS:
+        return False  # out of reach level: the joint move, gated like any other
+    return True
+
+
 # -- Static -------------------------------------------------------------------------------
 def scan(c: Context) -> str:
     bb, st, sk = c.bb, c.strategy, c.skills
@@ -137,7 +156,10 @@ def scan(c: Context) -> str:
         return "cleared"
     if bb.rescan or not bb.detections:
         known = {n for n, d in bb.detections.items() if d.kind == "static"}
-        bb.detections = dict(sk.scan(st.scan_poses(), st.scan_frames, c.deadline))
+        poses = st.scan_poses()
+        if poses:
+            _leave_tower(c, kinematics.forward(poses[0]))
+        bb.detections = dict(sk.scan(poses, st.scan_frames, c.deadline))
         bb.now = sk.time()
         bb.rescan = False
         for name in sorted(known - set(bb.detections) - set(bb.tower_blocks) - bb.skipped):
@@ -194,7 +216,14 @@ def _look_close(c: Context) -> bool:
         q_view = sk.ik(T_view, c.cycle.q_pregrasp)
     except PLAN_ERRORS:
         return False  # the scan's estimate it is
-    sk.move_joints(q_view, c.deadline, "close look")
+    down = _leave_tower(c, T_view)
+    if down:  # right above the look: straight down to it
+        try:
+            sk.move_line(T_view, c.deadline, "down to the close look")
+        except PLAN_ERRORS:
+            down = False
+    if not down:
+        sk.move_joints(q_view, c.deadline, "close look")
     sk.wait(calibration.SETTLE_S, c.deadline)
     seen = [d for _ in range(CLOSE_LOOK_FRAMES) for d in sk.look() if d.name == g.name]
     record = {"block": g.name, "t": round(sk.time(), 3), "seen": bool(seen)}
@@ -228,6 +257,7 @@ def approach(c: Context) -> str:
                 return "ok"
             except PLAN_ERRORS:
                 pass  # the line leaves reach: the joint move, gated like any other
+        _leave_tower(c, g.T_pregrasp)  # no close look after a tall tower's place: level first
         sk.move_joints(sk.ik(g.T_pregrasp, c.cycle.q_pregrasp), c.deadline, "approach")
     except PLAN_ERRORS as err:
         return _skip(c, err)
@@ -411,6 +441,8 @@ def retreat(c: Context) -> str:
     name, kind = c.placed or (c.cycle.grasp.name, c.cycle.grasp.kind)
     measure_tower(c, seen, place, name, kind)
     c.cycle, c.placed = None, None
+    if place.rise_to is not None:
+        c.leave_z = float(kinematics.forward(c.skills.q())[2, 3])
     return "ok"
 
 
@@ -547,6 +579,7 @@ def dynamic_wait(c: Context) -> str:
     """Watch the turntable from the hover pose until a block comes within reach; go to the
     pre-grasp above where it will be and wait there until the timed descent is due."""
     bb, st, sk = c.bb, c.strategy, c.skills
+    c.leave_z = None  # the turntable: away from the tower by the watching pose's move
     reason = st.should_stop(bb)
     plan = None if reason else st.dynamic(bb)
     if plan is None:
@@ -618,6 +651,7 @@ def dynamic_wait(c: Context) -> str:
 def recover(c: Context) -> str:
     bb, st, sk = c.bb, c.strategy, c.skills
     bb.recoveries += 1
+    c.leave_z = None  # Recover backs up and goes to the safe pose its own way
     holding = sk.holding()
     if not holding:
         bb.holding = None

@@ -334,3 +334,48 @@ def test_a_close_look_whose_line_down_is_unplannable_approaches_by_a_joint_move(
     result = run_match(robot, FarSightedPerception(world), s, get_strategy("tower")(s), 240.0)
     assert refused and result.stacked["static"] == 1 and robot.closes == 1
     assert _approach_off_line(robot, result) > 0.01, "a joint move, not the line"
+
+
+def test_after_a_place_on_the_dynamic_blocks_the_hand_leaves_the_tower_level(monkeypatch):
+    """Dynamic first, a static block placed on the dynamic ones (its plan rose to the pre-place
+    height): the next move away, to the close look at the next static block, is a straight
+    line at the retreat height to right above the look, then straight down. The joint move
+    from the retreat to the look swept the forearm down across the tower's top (head to head,
+    red seeds 0, 15 and 18: link 4 on the top block, the tower down to one block)."""
+    labels: list[tuple[str, int]] = []  # (label, index of its path in robot.paths)
+    for meth in ("move_line", "move_joints"):
+        orig = getattr(Skills, meth)
+
+        def wrapped(self, goal, deadline, what="", _orig=orig):
+            labels.append((what, len(robot.paths)))
+            return _orig(self, goal, deadline, what)
+
+        monkeypatch.setattr(Skills, meth, wrapped)
+    s = _settings(static_only=False, duration=200.0)
+    s.strategy.params.update({"dynamic_first": "always", "dynamic_first_idle_s": 10.0})
+    world = FakeWorld({"cube8_dynamic": ring_block(-70.0, 0.4),
+                       "cube0_static": block_pose(*STATIC_XY),
+                       "cube1_static": block_pose(STATIC_XY[0] + 0.07, STATIC_XY[1] + 0.05)},
+                      turntable_xy=TURNTABLE_XY)
+    robot = PathRecordingRobot(world)
+    perception = FarSightedPerception(world, error=0.0)  # close looks, no error
+    result = run_match(robot, perception, s, get_strategy("tower")(s), 200.0)
+    assert result.stacked == {"static": 2, "dynamic": 1}, result.failures
+    assert result.blackboard.tower_blocks[0] == "cube8_dynamic"
+    names = [w for w, _ in labels]
+    retreats = [i for i, w in enumerate(names) if w == "retreat"]
+    assert len(retreats) == 3  # the dynamic block's, then each static block's
+    i = retreats[1]  # the first static block on the dynamic one
+    tower_xy = robot.paths[labels[i][1]][-1][:2]  # the retreat ends over the column
+    z_retreat = robot.paths[labels[i + 1][1] - 1][-1][2]  # where the hand is before leaving
+    assert names[i + 1: i + 3] == ["away from the tower, level", "down to the close look"]
+    level, down = robot.paths[labels[i + 1][1]], robot.paths[labels[i + 2][1]]
+    assert np.ptp(level[:, 2]) < 1e-3 and level[0, 2] == pytest.approx(z_retreat, abs=1e-3)
+    assert np.linalg.norm(level[-1, :2] - tower_xy) > 0.1
+    assert np.ptp(down[:, 0]) < 1e-3 and np.ptp(down[:, 1]) < 1e-3, "straight down"
+    # no point of the way to the look comes lower than the retreat near the tower
+    for P in (level, down):
+        near = np.linalg.norm(P[:, :2] - tower_xy, axis=1) < 0.1
+        assert np.all(P[near, 2] >= z_retreat - 1e-3)
+    # the dynamic block's place did not rise: its next move is the usual joint move
+    assert names[retreats[0] + 1] != "away from the tower, level"
