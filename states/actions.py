@@ -68,6 +68,7 @@ class Context(Protocol):
     placed: tuple[str, str] | None  # (name, kind) of the block just released
     held_recoveries: int  # [1] Recover entries with a block held since the last place
     leave_z: float | None  # [m] after a place on a tall tower: the height to leave it at
+    calibration_views: tuple | None  # the first calibration views, the rest still to take
 
 
 # -- helpers ------------------------------------------------------------------------------

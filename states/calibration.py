@@ -9,6 +9,7 @@ from those views and uses the estimate for all later frames. This module plans t
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -93,49 +94,87 @@ def take_views(skills, qs, deadline: float, settle_s: float = SETTLE_S) -> list:
     return views
 
 
-def view_plan(settings) -> ViewPlan:
+def view_plan(settings, yaw_step_deg: float | None = None) -> ViewPlan:
     """The views of the static platform from the settings' `calibration` group: wrist yaws
-    every yaw_step_deg, each straight down and tilted about TCP x and y."""
+    every yaw_step_deg (the group's unless given), each straight down and tilted about TCP x
+    and y."""
     cs, a = settings.calibration, settings.arena
+    step = cs.yaw_step_deg if yaw_step_deg is None else yaw_step_deg
     mirror = a.mirror_y(settings.team)
     target = (a.static_platform_xy[0], a.static_platform_xy[1] * mirror,
               a.platform_height + a.block_size / 2)
-    n = max(1, int(round(360.0 / cs.yaw_step_deg)))
-    yaws = tuple(-180.0 + cs.yaw_step_deg * (i + 0.5) for i in range(n))
+    n = max(1, int(round(360.0 / step)))
+    yaws = tuple(-180.0 + step * (i + 0.5) for i in range(n))
     t = cs.tilt_deg
     tilts = ((0.0, 0.0), (t, 0.0), (0.0, t)) if t > 0 else ((0.0, 0.0),)
     return ViewPlan(target, cs.view_distance, yaws, tilts)
 
 
-def run_calibration(skills, settings, q_start: np.ndarray, deadline: float):
-    """The whole routine over the skills: plan the views from the mount perception uses, take
-    the reachable ones (within settings.calibration.budget_s and the deadline [s]) and solve.
-    Returns (estimate or None, views taken, the error when it failed: "" otherwise); perception
-    uses the estimate from then on."""
+def split_plan(settings) -> tuple[ViewPlan, ViewPlan]:
+    """(first, rest): the views taken before a turntable that comes first (yaws every
+    first_yaw_step_deg) and the plan's other yaws, taken afterwards."""
+    full = view_plan(settings)
+    first = view_plan(settings, settings.calibration.first_yaw_step_deg)
+    rest = tuple(y for y in full.yaws_deg
+                 if all(abs(y - f) > 1e-6 for f in first.yaws_deg))
+    return first, dataclasses.replace(full, yaws_deg=rest)
+
+
+def run_calibration(skills, settings, q_start: np.ndarray, deadline: float,
+                    plan: ViewPlan | None = None, earlier: tuple = ()):
+    """The whole routine over the skills: plan the views (the settings' plan unless given)
+    from the mount perception uses, take the reachable ones (within
+    settings.calibration.budget_s and the deadline [s]) and solve from them and the `earlier`
+    views. Returns (estimate or None, all the views, the error when it failed: "" otherwise);
+    perception uses the estimate from then on."""
     cs, perception = settings.calibration, skills.perception
     deadline = min(deadline, skills.time() + cs.budget_s)
-    poses = view_poses(view_plan(settings), perception.T_ee_camera)
+    poses = view_poses(plan or view_plan(settings), perception.T_ee_camera)
     qs = reachable_views(poses, skills.ik, q_start)
-    views = take_views(skills, qs, deadline)
+    views = [*earlier, *take_views(skills, qs, deadline)]
     try:
-        return perception.calibrate(views, cs.height_sigma), len(views), ""
+        return perception.calibrate(views, cs.height_sigma), views, ""
     except Exception as err:  # noqa: BLE001 - a failed calibration leaves the mount as it was
-        return None, len(views), f"{type(err).__name__}: {err}"
+        return None, views, f"{type(err).__name__}: {err}"
 
 
 def calibrate(c) -> str:
     """The Calibrate state: views of the static blocks, the mount estimated from them and used
     from now on. Without online calibration (or a perception that cannot) it does nothing; a
-    calibration that fails is recorded and the match goes on with the mount it had."""
-    sk = c.skills
-    if not c.settings.calibration.online or not hasattr(sk.perception, "calibration_view"):
+    calibration that fails is recorded and the match goes on with the mount it had.
+
+    When the strategy plays the turntable first, only the first views are taken at the start
+    (`split_plan`) and kept in `c.calibration_views`; back here once the strategy turns to the
+    static blocks (they stood still meanwhile), the rest are taken and the mount is solved from
+    all of them. A calibration's time at the start is turntable time (head to head, the other
+    robot takes the blocks that pass meanwhile)."""
+    sk, cs = c.skills, c.settings.calibration
+    if not cs.online or not hasattr(sk.perception, "calibration_view"):
         return "ok"
+    first, rest = split_plan(c.settings)
+    earlier = c.calibration_views
+    if earlier is None and not c.strategy.dynamic_first(c.bb):
+        plan, stage = None, "all"
+    elif earlier is None:
+        plan, stage = first, "first"
+    elif not rest.yaws_deg:
+        return "ok"  # the first views were the whole plan
+    else:
+        plan, stage = rest, "rest"
     t0 = sk.time()
-    est, n, error = run_calibration(sk, c.settings, c.strategy.safe_pose(), c.deadline)
+    est, views, error = run_calibration(sk, c.settings, c.strategy.safe_pose(), c.deadline,
+                                        plan, tuple(earlier or ()))
+    c.calibration_views = views if stage == "first" else ()
     c.bb.now = sk.time()
+    n, t_s = len(views), round(sk.time() - t0, 2)
     if est is None:
         c.bb.fail(c.model.state, f"calibration failed ({n} views): {error}")
-        c.bb.calibration = {"ok": False, "views": n, "reason": error}
+        record = {"ok": False, "views": n, "reason": error}
     else:
-        c.bb.calibration = {"ok": True, **est.as_dict(), "t_s": round(sk.time() - t0, 2)}
+        record = {"ok": True, **est.as_dict(), "t_s": t_s}
+    if stage == "rest" and c.bb.calibration is not None:
+        first_record = c.bb.calibration
+        record["t_s"] = round(first_record.get("t_s", 0.0) + t_s, 2)
+        record["first"] = {k: first_record.get(k) for k in ("ok", "views", "t_s", "std_mm")}
+    c.bb.calibration = record
     return "ok"

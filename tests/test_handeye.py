@@ -214,6 +214,7 @@ def test_perception_uses_the_calibrated_mount():
 
 
 # -- the Calibrate state over the scripted fakes ------------------------------------------
+from test_machine import TURNTABLE_XY, ring_block  # noqa: E402
 from test_skills import FakePerception, FakeRobot, FakeWorld, block_pose  # noqa: E402
 
 from states.controller import run_match  # noqa: E402
@@ -224,11 +225,11 @@ AIM_TOL = 0.005  # [m] a calibration view's camera axis passes this close to the
 
 
 class _Estimate:
-    def __init__(self, T):
-        self.T_ee_camera = T
+    def __init__(self, T, views=0):
+        self.T_ee_camera, self.views = T, views
 
     def as_dict(self):
-        return {"translation_m": self.T_ee_camera[:3, 3].tolist(), "views": 0}
+        return {"translation_m": self.T_ee_camera[:3, 3].tolist(), "views": self.views}
 
 
 class CalibratingPerception(FakePerception):
@@ -240,6 +241,7 @@ class CalibratingPerception(FakePerception):
         self.T_ee_camera = panda.T_EE_CAMERA.copy()
         self.views: list[np.ndarray] = []
         self.calls = 0
+        self.sizes: list[int] = []  # views per calibrate call
         self.fail = fail
 
     def calibration_view(self, frame):
@@ -248,9 +250,10 @@ class CalibratingPerception(FakePerception):
 
     def calibrate(self, views, height_sigma):
         self.calls += 1
+        self.sizes.append(len(views))
         if self.fail:
             raise RuntimeError("no block seen")
-        return _Estimate(self.T_ee_camera)
+        return _Estimate(self.T_ee_camera, len(views))
 
 
 def _play(perception_fail=False, online=True):
@@ -282,6 +285,43 @@ def test_calibrate_state_views_the_static_platform_from_many_orientations():
     assert len(yaws) >= 6, yaws
     assert result.blackboard.calibration["ok"] is True
     assert result.stacked["static"] == 1
+
+
+def _yaw_deg(T) -> int:
+    """[deg] a camera pose's turn about the vertical, in [0, 360)."""
+    return round(math.degrees(math.atan2(T[1, 0], T[0, 0]))) % 360
+
+
+def test_turntable_first_the_calibration_takes_its_first_views_then_the_rest_at_the_turn():
+    """`tower` playing the turntable first: Calibrate takes only the views of the wrist yaws
+    first_yaw_step_deg (180) apart and solves from them; the turntable block is stacked; the
+    turn to the static blocks goes through Calibrate again, which takes the plan's other yaws
+    and solves from all the views (the static blocks stood still); then the static block goes
+    on top. The record keeps the first stage's."""
+    s = Settings(team="blue")
+    s.strategy.static_only = False
+    s.match.duration_s = 200.0
+    s.strategy.params.update({"dynamic_first": "always", "dynamic_first_idle_s": 10.0})
+    world = FakeWorld({"cube0_static": block_pose(*STATIC_XY), "cube8_dynamic": ring_block(-70.0)},
+                      turntable_xy=TURNTABLE_XY)
+    perception = CalibratingPerception(world)
+    result = run_match(FakeRobot(world), perception, s, get_strategy("tower")(s), 200.0)
+    edges = [(r["source"], r["trigger"], r["dest"]) for r in result.transitions]
+    assert edges[:3] == [("Idle", "start", "Calibrate"), ("Calibrate", "ok", "Static_Scan"),
+                         ("Static_Scan", "cleared", "Dynamic_DynamicWait")]
+    i = edges.index(("Dynamic_DynamicWait", "cleared", "Calibrate"))
+    assert edges[i + 1] == ("Calibrate", "ok", "Static_Scan")
+    assert result.blackboard.tower_blocks == ["cube8_dynamic", "cube0_static"]
+    assert perception.calls == 2
+    first, total = perception.sizes
+    first_yaws = {_yaw_deg(T) for T in perception.views[:first]}
+    rest_yaws = {_yaw_deg(T) for T in perception.views[first:]}
+    assert len(first_yaws) == 2 and 4 <= first <= 6  # TCP yaws -90 and 90 deg
+    assert (max(first_yaws) - min(first_yaws)) == 180
+    assert len(rest_yaws) == 4 and not rest_yaws & first_yaws  # -150, -30, 30, 150 deg
+    assert total == len(perception.views) >= 12
+    record = result.blackboard.calibration
+    assert record["ok"] is True and record["first"]["views"] == first and record["views"] == total
 
 
 def test_failed_calibration_is_recorded_and_the_match_goes_on():
