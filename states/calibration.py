@@ -19,6 +19,7 @@ from motion import grasp
 from motion.trajectory import PLAN_ERRORS
 
 SETTLE_S = 0.2  # [s] held still before each calibration frame (the arm's lag dies out)
+FIRST_EXIT_LIFT = 0.15  # [m] straight up after the first views, before the turntable
 
 
 @dataclass(frozen=True)
@@ -165,6 +166,11 @@ def calibrate(c) -> str:
     est, views, error = run_calibration(sk, c.settings, c.strategy.safe_pose(), c.deadline,
                                         plan, tuple(earlier or ()))
     c.calibration_views = views if stage == "first" else ()
+    if stage == "first":  # up from the last (tilted) view: the joint move from there to the
+        try:  # turntable dipped the fingertips under the floor (blue, every seed), and one back
+            sk.lift(FIRST_EXIT_LIFT, c.deadline)  # to the start pose swept the hand through
+        except PLAN_ERRORS:  # a static block
+            pass  # the next move, gated like any other
     c.bb.now = sk.time()
     n, t_s = len(views), round(sk.time() - t0, 2)
     if est is None:

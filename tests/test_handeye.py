@@ -218,6 +218,7 @@ from test_machine import TURNTABLE_XY, ring_block  # noqa: E402
 from test_skills import FakePerception, FakeRobot, FakeWorld, block_pose  # noqa: E402
 
 from states.controller import run_match  # noqa: E402
+from states.skills import Skills  # noqa: E402
 from states.strategies import get_strategy  # noqa: E402
 
 STATIC_XY = (0.562, 0.169)  # [m] blue static platform centre, robot-local
@@ -292,12 +293,24 @@ def _yaw_deg(T) -> int:
     return round(math.degrees(math.atan2(T[1, 0], T[0, 0]))) % 360
 
 
-def test_turntable_first_the_calibration_takes_its_first_views_then_the_rest_at_the_turn():
+def test_turntable_first_the_calibration_takes_its_first_views_then_the_rest_at_the_turn(
+        monkeypatch):
     """`tower` playing the turntable first: Calibrate takes only the views of the wrist yaws
-    first_yaw_step_deg (180) apart and solves from them; the turntable block is stacked; the
-    turn to the static blocks goes through Calibrate again, which takes the plan's other yaws
-    and solves from all the views (the static blocks stood still); then the static block goes
-    on top. The record keeps the first stage's."""
+    first_yaw_step_deg (180) apart and solves from them, then lifts the hand straight up
+    before the move to the turntable (from a tilted view that joint move dipped the
+    fingertips under the floor); the turntable block is stacked; the turn to the static
+    blocks goes through Calibrate again, which takes the plan's other yaws and solves from
+    all the views (the static blocks stood still); then the static block goes on top. The
+    record keeps the first stage's."""
+    moves: list[tuple[str, float]] = []  # (label, TCP z at its start)
+    for meth in ("move_line", "move_joints"):
+        orig = getattr(Skills, meth)
+
+        def wrapped(self, goal, deadline, what="", _orig=orig):
+            moves.append((what, float(kinematics.forward(self.q())[2, 3])))
+            return _orig(self, goal, deadline, what)
+
+        monkeypatch.setattr(Skills, meth, wrapped)
     s = Settings(team="blue")
     s.strategy.static_only = False
     s.match.duration_s = 200.0
@@ -320,6 +333,12 @@ def test_turntable_first_the_calibration_takes_its_first_views_then_the_rest_at_
     assert (max(first_yaws) - min(first_yaws)) == 180
     assert len(rest_yaws) == 4 and not rest_yaws & first_yaws  # -150, -30, 30, 150 deg
     assert total == len(perception.views) >= 12
+    labels = [w for w, _ in moves]
+    to_turntable = labels.index("to the turntable watching pose")
+    assert labels[to_turntable - 1] == "lift"
+    assert labels[:to_turntable - 1] == ["calibration view"] * (to_turntable - 1)
+    z_view, z_up = moves[to_turntable - 1][1], moves[to_turntable][1]
+    assert z_up - z_view == pytest.approx(0.15, abs=1e-3)
     record = result.blackboard.calibration
     assert record["ok"] is True and record["first"]["views"] == first and record["views"] == total
 
