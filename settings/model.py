@@ -251,10 +251,10 @@ class CalibrationSettings(_Group):
     budget_s: float = Field(
         30.0, gt=0, le=120, description="[s] match time the calibration may take at most"
     )
-    first_yaw_step_deg: float = Field(
+    turntable_first_yaw_step_deg: float = Field(
         180.0, ge=10, le=360, description="[deg] when the strategy plays the turntable first "
-        "(head to head): the views before it, wrist yaws this far apart; the other views of "
-        "the plan are taken when it turns to the static blocks, and the mount solved from all",
+        "(head to head): the calibration's views are only those of wrist yaws this far apart "
+        "(fewer views, less turntable time)",
     )
 
 

@@ -35,6 +35,7 @@ INTERCEPT_ROUNDS = 3  # [1] rounds of settling an intercept's timing
 PREGRASP_RISE = 0.06
 RECOVER_LIFT = 0.05  # [m] Recover first backs straight up this much, when it can
 LOOK_AGAIN_RAISES = (0.05, 0.10)  # [m] higher looks when the block just placed is not seen
+RISE_STEP = 0.05  # [m] a rise before the transit out of reach is tried this much lower
 MAX_HELD_RECOVERIES = 2  # [1] Recover tries to place a held block this often before setting it down
 CLOSE_LOOK_FRAMES = 2  # [frames] of a static block's second look, before its final descent
 STALL_RATIO = 0.6  # [1] a turntable measured turning slower than this share of its configured
@@ -68,7 +69,6 @@ class Context(Protocol):
     placed: tuple[str, str] | None  # (name, kind) of the block just released
     held_recoveries: int  # [1] Recover entries with a block held since the last place
     leave_z: float | None  # [m] after a place on a tall tower: the height to leave it at
-    calibration_views: tuple | None  # the first calibration views, the rest still to take
 
 
 # -- helpers ------------------------------------------------------------------------------
@@ -337,14 +337,28 @@ def transit(c: Context) -> str:
         c.cycle = Cycle(grasp, place.q_seed, 0.0, place)
     if place.rise_to is not None:
         T = kinematics.forward(c.skills.q())
-        if T[2, 3] < place.rise_to:
-            T[2, 3] = place.rise_to
+        for z in rise_heights(float(T[2, 3]), place.rise_to):
+            T[2, 3] = z
             try:
                 c.skills.move_line(T, c.deadline, "up before the transit")
+                break
             except PLAN_ERRORS:
-                pass  # out of reach straight up: the joint move, gated like any other
+                continue  # out of reach that high straight up: as high as it reaches
     c.skills.move_joints(c.skills.ik(place.T_preplace, place.q_seed), c.deadline, "transit")
     return "ok"
+
+
+def rise_heights(z_from: float, z_to: float) -> list[float]:
+    """[m] the heights a rise before the transit tries, highest first: z_to, then RISE_STEP
+    lower each time, while still RISE_STEP / 2 above z_from. A block lifted at the static
+    platform's far edge reaches only 0.55 m straight up (top-down, blue x 0.635 m); from its
+    lift height (0.33 m) the joint move to a pre-place over a 7-8 block tower starts below
+    the tower's top."""
+    out, z = [], z_to
+    while z > z_from + RISE_STEP / 2:
+        out.append(z)
+        z -= RISE_STEP
+    return out
 
 
 def lower(c: Context) -> str:

@@ -9,7 +9,6 @@ from those views and uses the estimate for all later frames. This module plans t
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -111,28 +110,18 @@ def view_plan(settings, yaw_step_deg: float | None = None) -> ViewPlan:
     return ViewPlan(target, cs.view_distance, yaws, tilts)
 
 
-def split_plan(settings) -> tuple[ViewPlan, ViewPlan]:
-    """(first, rest): the views taken before a turntable that comes first (yaws every
-    first_yaw_step_deg) and the plan's other yaws, taken afterwards."""
-    full = view_plan(settings)
-    first = view_plan(settings, settings.calibration.first_yaw_step_deg)
-    rest = tuple(y for y in full.yaws_deg
-                 if all(abs(y - f) > 1e-6 for f in first.yaws_deg))
-    return first, dataclasses.replace(full, yaws_deg=rest)
-
-
 def run_calibration(skills, settings, q_start: np.ndarray, deadline: float,
-                    plan: ViewPlan | None = None, earlier: tuple = ()):
+                    plan: ViewPlan | None = None):
     """The whole routine over the skills: plan the views (the settings' plan unless given)
     from the mount perception uses, take the reachable ones (within
-    settings.calibration.budget_s and the deadline [s]) and solve from them and the `earlier`
-    views. Returns (estimate or None, all the views, the error when it failed: "" otherwise);
-    perception uses the estimate from then on."""
+    settings.calibration.budget_s and the deadline [s]) and solve. Returns (estimate or None,
+    the views, the error when it failed: "" otherwise); perception uses the estimate from then
+    on."""
     cs, perception = settings.calibration, skills.perception
     deadline = min(deadline, skills.time() + cs.budget_s)
     poses = view_poses(plan or view_plan(settings), perception.T_ee_camera)
     qs = reachable_views(poses, skills.ik, q_start)
-    views = [*earlier, *take_views(skills, qs, deadline)]
+    views = take_views(skills, qs, deadline)
     try:
         return perception.calibrate(views, cs.height_sigma), views, ""
     except Exception as err:  # noqa: BLE001 - a failed calibration leaves the mount as it was
@@ -144,43 +133,32 @@ def calibrate(c) -> str:
     from now on. Without online calibration (or a perception that cannot) it does nothing; a
     calibration that fails is recorded and the match goes on with the mount it had.
 
-    When the strategy plays the turntable first, only the first views are taken at the start
-    (`split_plan`) and kept in `c.calibration_views`; back here once the strategy turns to the
-    static blocks (they stood still meanwhile), the rest are taken and the mount is solved from
-    all of them. A calibration's time at the start is turntable time (head to head, the other
-    robot takes the blocks that pass meanwhile)."""
+    When the strategy plays the turntable first (head to head), only the views of wrist yaws
+    turntable_first_yaw_step_deg apart are taken, and the hand then lifts straight up: its
+    time at the start is turntable time, and the other robot takes the blocks that pass
+    meanwhile. (The
+    plan's other views, taken at the turn to the static blocks, swung the hand into the tall
+    tower of dynamic blocks next to the static platform: red, 13 of 20 seeds.)"""
     sk, cs = c.skills, c.settings.calibration
     if not cs.online or not hasattr(sk.perception, "calibration_view"):
         return "ok"
-    first, rest = split_plan(c.settings)
-    earlier = c.calibration_views
-    if earlier is None and not c.strategy.dynamic_first(c.bb):
-        plan, stage = None, "all"
-    elif earlier is None:
-        plan, stage = first, "first"
-    elif not rest.yaws_deg:
-        return "ok"  # the first views were the whole plan
-    else:
-        plan, stage = rest, "rest"
+    first = c.strategy.dynamic_first(c.bb)
+    plan = view_plan(c.settings, cs.turntable_first_yaw_step_deg) if first else None
     t0 = sk.time()
     est, views, error = run_calibration(sk, c.settings, c.strategy.safe_pose(), c.deadline,
-                                        plan, tuple(earlier or ()))
-    c.calibration_views = views if stage == "first" else ()
-    if stage == "first":  # up from the last (tilted) view: the joint move from there to the
-        try:  # turntable dipped the fingertips under the floor (blue, every seed), and one back
-            sk.lift(FIRST_EXIT_LIFT, c.deadline)  # to the start pose swept the hand through
-        except PLAN_ERRORS:  # a static block
+                                        plan)
+    if first:  # up from the last (tilted) view: the joint move from there to the turntable
+        try:  # dipped the fingertips under the floor (blue, every seed), and one back to the
+            sk.lift(FIRST_EXIT_LIFT, c.deadline)  # start pose swept the hand through a
+        except PLAN_ERRORS:  # static block
             pass  # the next move, gated like any other
     c.bb.now = sk.time()
-    n, t_s = len(views), round(sk.time() - t0, 2)
+    n = len(views)
     if est is None:
         c.bb.fail(c.model.state, f"calibration failed ({n} views): {error}")
-        record = {"ok": False, "views": n, "reason": error}
+        c.bb.calibration = {"ok": False, "views": n, "reason": error}
     else:
-        record = {"ok": True, **est.as_dict(), "t_s": t_s}
-    if stage == "rest" and c.bb.calibration is not None:
-        first_record = c.bb.calibration
-        record["t_s"] = round(first_record.get("t_s", 0.0) + t_s, 2)
-        record["first"] = {k: first_record.get(k) for k in ("ok", "views", "t_s", "std_mm")}
-    c.bb.calibration = record
+        c.bb.calibration = {"ok": True, **est.as_dict(), "t_s": round(sk.time() - t0, 2)}
+    c.bb.calibration["yaw_step_deg"] = (cs.turntable_first_yaw_step_deg if first
+                                        else cs.yaw_step_deg)
     return "ok"

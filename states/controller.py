@@ -68,8 +68,6 @@ class Controller:
         )
         self.placed: tuple[str, str] | None = None  # (name, kind) of the block just released
         self.held_recoveries = 0  # [1] Recover entries with a block held since the last place
-        self.calibration_views: tuple | None = None  # the first calibration views, while
-        #                                    the rest wait for the turn to the static blocks
         self.leave_z: float | None = None  # [m] a tall tower's retreat height: the next move
         #                                    away from it starts level (actions._leave_tower)
         self._source = self.model.state

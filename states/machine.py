@@ -14,7 +14,7 @@ A trigger is the outcome of a state's action (see `states.controller`):
   timeup  the match is over, nothing held      stop     the strategy or Recover ends it
   cleared this phase is done and the other's blocks wait: Scan turns dynamic (no static block
           left, or the strategy plays the turntable first), DynamicWait turns static (after
-          a dynamic phase that came first: by Calibrate, which takes the views it left)
+          a dynamic phase that came first)
   rescan, wait, placestatic, placedynamic      Recover's decisions: back to Static (re-scan),
           to Dynamic (wait again), or place the block still held
 """
@@ -92,7 +92,7 @@ TRANSITIONS: list[tuple[str, str, str]] = [
     ("stop",    "Static_Scan",         "Done"),
     *cycle("Static"),
     ("ok",      "Dynamic_DynamicWait", "Dynamic_Grasp"),
-    ("cleared", "Dynamic_DynamicWait", "Calibrate"),
+    ("cleared", "Dynamic_DynamicWait", "Static"),
     ("stop",    "Dynamic_DynamicWait", "Done"),
     *cycle("Dynamic"),
     ("rescan",  "Recover",             "Static"),

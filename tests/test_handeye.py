@@ -293,15 +293,12 @@ def _yaw_deg(T) -> int:
     return round(math.degrees(math.atan2(T[1, 0], T[0, 0]))) % 360
 
 
-def test_turntable_first_the_calibration_takes_its_first_views_then_the_rest_at_the_turn(
-        monkeypatch):
+def test_turntable_first_the_calibration_takes_only_the_views_of_its_first_yaws(monkeypatch):
     """`tower` playing the turntable first: Calibrate takes only the views of the wrist yaws
-    first_yaw_step_deg (180) apart and solves from them, then lifts the hand straight up
-    before the move to the turntable (from a tilted view that joint move dipped the
-    fingertips under the floor); the turntable block is stacked; the turn to the static
-    blocks goes through Calibrate again, which takes the plan's other yaws and solves from
-    all the views (the static blocks stood still); then the static block goes on top. The
-    record keeps the first stage's."""
+    turntable_first_yaw_step_deg (180) apart (5-6 of the plan's 18), solves from them and
+    lifts the hand straight up before the move to the turntable (from a tilted view that joint move dipped
+    the fingertips under the floor); the turn to the static blocks takes no more views. Alone
+    (static first) the whole plan is viewed."""
     moves: list[tuple[str, float]] = []  # (label, TCP z at its start)
     for meth in ("move_line", "move_joints"):
         orig = getattr(Skills, meth)
@@ -322,25 +319,25 @@ def test_turntable_first_the_calibration_takes_its_first_views_then_the_rest_at_
     edges = [(r["source"], r["trigger"], r["dest"]) for r in result.transitions]
     assert edges[:3] == [("Idle", "start", "Calibrate"), ("Calibrate", "ok", "Static_Scan"),
                          ("Static_Scan", "cleared", "Dynamic_DynamicWait")]
-    i = edges.index(("Dynamic_DynamicWait", "cleared", "Calibrate"))
-    assert edges[i + 1] == ("Calibrate", "ok", "Static_Scan")
+    assert ("Dynamic_DynamicWait", "cleared", "Static_Scan") in edges
     assert result.blackboard.tower_blocks == ["cube8_dynamic", "cube0_static"]
-    assert perception.calls == 2
-    first, total = perception.sizes
-    first_yaws = {_yaw_deg(T) for T in perception.views[:first]}
-    rest_yaws = {_yaw_deg(T) for T in perception.views[first:]}
-    assert len(first_yaws) == 2 and 4 <= first <= 6  # TCP yaws -90 and 90 deg
-    assert (max(first_yaws) - min(first_yaws)) == 180
-    assert len(rest_yaws) == 4 and not rest_yaws & first_yaws  # -150, -30, 30, 150 deg
-    assert total == len(perception.views) >= 12
+    assert perception.calls == 1 and perception.sizes == [len(perception.views)]
+    yaws = {_yaw_deg(T) for T in perception.views}
+    assert len(yaws) == 2 and max(yaws) - min(yaws) == 180  # TCP yaws -90 and +90 deg
+    assert 4 <= len(perception.views) <= 6
     labels = [w for w, _ in moves]
     to_turntable = labels.index("to the turntable watching pose")
-    assert labels[to_turntable - 1] == "lift"
-    assert labels[:to_turntable - 1] == ["calibration view"] * (to_turntable - 1)
+    assert labels[:to_turntable] == ["calibration view"] * (to_turntable - 1) + ["lift"]
     z_view, z_up = moves[to_turntable - 1][1], moves[to_turntable][1]
     assert z_up - z_view == pytest.approx(0.15, abs=1e-3)
+    assert labels.count("calibration view") == len(perception.views)
     record = result.blackboard.calibration
-    assert record["ok"] is True and record["first"]["views"] == first and record["views"] == total
+    assert record["ok"] is True and record["views"] == len(perception.views)
+    assert record["yaw_step_deg"] == 180.0
+
+    alone, perception, _ = _play()
+    assert alone.blackboard.calibration["yaw_step_deg"] == 60.0
+    assert len({_yaw_deg(T) for T in perception.views}) == 6
 
 
 def test_failed_calibration_is_recorded_and_the_match_goes_on():

@@ -452,7 +452,7 @@ def test_the_top_level_edges_are_these():
         ("fail", "Calibrate", "Recover"), ("found", "Static_Scan", "Static_Grasp"),
         ("cleared", "Static_Scan", "Dynamic"), ("stop", "Static_Scan", "Done"),
         ("ok", "Dynamic_DynamicWait", "Dynamic_Grasp"), ("stop", "Dynamic_DynamicWait", "Done"),
-        ("cleared", "Dynamic_DynamicWait", "Calibrate"),
+        ("cleared", "Dynamic_DynamicWait", "Static"),
         ("rescan", "Recover", "Static"), ("wait", "Recover", "Dynamic"),
         ("placestatic", "Recover", "Static_Place"), ("placedynamic", "Recover", "Dynamic_Place"),
         ("stop", "Recover", "Done"), ("fail", "Recover", "Done")])

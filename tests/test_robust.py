@@ -379,3 +379,60 @@ def test_after_a_place_on_the_dynamic_blocks_the_hand_leaves_the_tower_level(mon
         assert np.all(P[near, 2] >= z_retreat - 1e-3)
     # the dynamic block's place did not rise: its next move is the usual joint move
     assert names[retreats[0] + 1] != "away from the tower, level"
+
+
+def test_a_rise_before_the_transit_out_of_reach_goes_as_high_as_it_reaches(monkeypatch):
+    """Dynamic first, a static block for the top of the dynamic ones rises straight up before
+    the transit; where the line to the pre-place height cannot be planned (here: refused above
+    0.5 m), it rises to the highest of the heights RISE_STEP apart below it that can be
+    planned, rather than not at all."""
+    from states import actions
+
+    cap = 0.5
+    line = Skills.move_line
+    starts: list[tuple[str, float]] = []  # (label, TCP z at its start)
+
+    def move_line(self, T_goal, deadline, what="line"):
+        if what == "up before the transit" and T_goal[2, 3] > cap:
+            raise TrajectoryError("line out of reach (test)")
+        starts.append((what, float(kinematics.forward(self.q())[2, 3])))
+        return line(self, T_goal, deadline, what)
+
+    joints = Skills.move_joints
+
+    def move_joints(self, q, deadline, what="joint move"):
+        starts.append((what, float(kinematics.forward(self.q())[2, 3])))
+        return joints(self, q, deadline, what)
+
+    monkeypatch.setattr(Skills, "move_line", move_line)
+    monkeypatch.setattr(Skills, "move_joints", move_joints)
+    s = _settings(static_only=False, duration=200.0)
+    s.strategy.params.update({"dynamic_first": "always", "dynamic_first_idle_s": 10.0})
+    world = FakeWorld({"cube8_dynamic": ring_block(-70.0, 0.4),
+                       "cube0_static": block_pose(*STATIC_XY)}, turntable_xy=TURNTABLE_XY)
+    strategy = get_strategy("tower")(s)
+    place = strategy.place
+
+    def high_place(bb, kind):  # as over a tall tower: the pre-place height 0.6 m
+        plan = place(bb, kind)
+        return plan if plan.rise_to is None else dataclasses.replace(plan, rise_to=0.6)
+
+    strategy.place = high_place
+    result = run_match(FakeRobot(world), FakePerception(world), s, strategy, 200.0)
+    assert result.blackboard.tower_blocks == ["cube8_dynamic", "cube0_static"]
+    labels = [w for w, _ in starts]
+    i = labels.index("up before the transit")
+    z_lift = starts[i][1]
+    z_transit = starts[i + 1][1]
+    assert labels[i + 1] == "transit"
+    assert z_transit == pytest.approx(0.5, abs=1e-3), (z_lift, z_transit)  # 0.6, 0.55, 0.5
+    assert z_transit > z_lift + actions.RISE_STEP / 2
+
+
+def test_rise_heights_step_down_from_the_top_while_above_the_start():
+    from states.actions import RISE_STEP, rise_heights
+
+    assert rise_heights(0.33, 0.68) == pytest.approx([0.68, 0.63, 0.58, 0.53, 0.48, 0.43, 0.38])
+    assert rise_heights(0.66, 0.68) == []  # already within half a step
+    assert rise_heights(0.60, 0.68) == pytest.approx([0.68, 0.63])
+    assert rise_heights(0.7, 0.68) == [] and RISE_STEP == pytest.approx(0.05)

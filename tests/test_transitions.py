@@ -336,7 +336,7 @@ def test_static_then_a_turning_block_stacked_by_a_timed_descent(played):
 
 
 @scenario("dynamic first", ("Static_Scan", "cleared", "Dynamic_DynamicWait"),
-          ("Dynamic_DynamicWait", "cleared", "Calibrate"))
+          ("Dynamic_DynamicWait", "cleared", "Static_Scan"))
 def _():
     return play(WITH_DYNAMIC, dynamic=True, duration=150.0, strategy="tower",
                 params={"dynamic_first": "always"})
@@ -352,11 +352,10 @@ def test_dynamic_first_plays_the_turntable_then_the_static_blocks_on_top(played)
     i = p.edges.index(("Static_Scan", "cleared", "Dynamic_DynamicWait"))
     assert p.edges[i - 1] == ("Calibrate", "ok", "Static_Scan")
     assert p.frames_at[i] == p.frames_at[i - 1] and p.executes_at[i] == p.executes_at[i - 1]
-    j = p.edges.index(("Dynamic_DynamicWait", "cleared", "Calibrate")) + 1
-    assert p.edges[j] == ("Calibrate", "ok", "Static_Scan")  # no calibration here: nothing
+    j = p.edges.index(("Dynamic_DynamicWait", "cleared", "Static_Scan"))
     assert p.bb.tower_blocks[:1] == ["cube8_dynamic"] and j > p.entered("Dynamic_Place_Retreat")
     assert p.bb.static_turn.startswith("no turntable block in view for 4"), p.bb.static_turn
-    assert p.edges[j + 1] == (
+    assert p.after(("Dynamic_DynamicWait", "cleared", "Static_Scan")) == (
         "Static_Scan", "found", "Static_Grasp_Approach")
     assert p.frames_at[j + 1] > p.frames_at[j], "the static blocks are scanned afresh"
     k = p.entered("Static_Place_Transit")
