@@ -131,7 +131,8 @@ def _best_effort(c: Context, what: str, act: Callable[[], object]) -> bool:
 def _leave_tower(c: Context, T_goal: np.ndarray) -> bool:
     """After a place that rose to its pre-place height (a static block on the dynamic ones: a
     tall tower), the hand leaves level: a straight TCP line at the retreat height to above
-    T_goal, turned as T_goal. A joint move from the retreat straight to a low goal swept the
+    T_goal, turned as T_goal, or where that is out of reach, sideways only (to T_goal's y,
+    keeping x). A joint move from the retreat straight to a low goal swept the
     forearm down across the tower's top (head to head, red seeds 0, 15 and 18: link 4 on the
     top block, the tower down to one block). True when it moved; once per place."""
     z, c.leave_z = c.leave_z, None
@@ -139,11 +140,15 @@ def _leave_tower(c: Context, T_goal: np.ndarray) -> bool:
         return False
     T = np.array(T_goal, dtype=float)
     T[2, 3] = max(z, T[2, 3])
-    try:
-        c.skills.move_line(T, c.deadline, "away from the tower, level")
-    except PLAN_ERRORS:
-        return False  # out of reach level: the joint move, gated like any other
-    return True
+    aside = T.copy()  # only sideways: above a far goal the retreat height is out of reach
+    aside[0, 3] = kinematics.forward(c.skills.q())[0, 3]  # (red seed 18: x 0.59 m at 0.68 m)
+    for T_level in (T, aside):
+        try:
+            c.skills.move_line(T_level, c.deadline, "away from the tower, level")
+            return True
+        except PLAN_ERRORS:
+            continue
+    return False  # out of reach level: the joint move, gated like any other
 
 
 # -- Static -------------------------------------------------------------------------------

@@ -336,19 +336,29 @@ def test_a_close_look_whose_line_down_is_unplannable_approaches_by_a_joint_move(
     assert _approach_off_line(robot, result) > 0.01, "a joint move, not the line"
 
 
-def test_after_a_place_on_the_dynamic_blocks_the_hand_leaves_the_tower_level(monkeypatch):
+@pytest.mark.parametrize("above_out_of_reach", [False, True])
+def test_after_a_place_on_the_dynamic_blocks_the_hand_leaves_the_tower_level(
+        monkeypatch, above_out_of_reach):
     """Dynamic first, a static block placed on the dynamic ones (its plan rose to the pre-place
     height): the next move away, to the close look at the next static block, is a straight
     line at the retreat height to right above the look, then straight down. The joint move
     from the retreat to the look swept the forearm down across the tower's top (head to head,
-    red seeds 0, 15 and 18: link 4 on the top block, the tower down to one block)."""
-    labels: list[tuple[str, int]] = []  # (label, index of its path in robot.paths)
+    red seeds 0, 15 and 18: link 4 on the top block, the tower down to one block). Where the
+    line to above the look is out of reach (red seed 18: x 0.59 m at 0.68 m), the level line
+    goes sideways only (to the look's y, keeping x), then down to the look."""
+    labels: list[tuple[str, int]] = []  # (label, index of its path in robot.paths): moves made
     for meth in ("move_line", "move_joints"):
         orig = getattr(Skills, meth)
 
-        def wrapped(self, goal, deadline, what="", _orig=orig):
-            labels.append((what, len(robot.paths)))
-            return _orig(self, goal, deadline, what)
+        def wrapped(self, goal, deadline, what="", _orig=orig, _meth=meth):
+            x_now = kinematics.forward(self.q())[0, 3]
+            if (above_out_of_reach and what == "away from the tower, level"
+                    and abs(goal[0, 3] - x_now) > 1e-6):
+                raise TrajectoryError("line out of reach (test)")
+            n = len(robot.paths)
+            out = _orig(self, goal, deadline, what)
+            labels.append((what, n))
+            return out
 
         monkeypatch.setattr(Skills, meth, wrapped)
     s = _settings(static_only=False, duration=200.0)
@@ -372,7 +382,12 @@ def test_after_a_place_on_the_dynamic_blocks_the_hand_leaves_the_tower_level(mon
     level, down = robot.paths[labels[i + 1][1]], robot.paths[labels[i + 2][1]]
     assert np.ptp(level[:, 2]) < 1e-3 and level[0, 2] == pytest.approx(z_retreat, abs=1e-3)
     assert np.linalg.norm(level[-1, :2] - tower_xy) > 0.1
-    assert np.ptp(down[:, 0]) < 1e-3 and np.ptp(down[:, 1]) < 1e-3, "straight down"
+    look = down[-1]
+    assert level[-1, 1] == pytest.approx(look[1], abs=1e-3)
+    if above_out_of_reach:  # sideways only, then the line down to the look is slanted
+        assert np.ptp(level[:, 0]) < 1e-3 and abs(look[0] - level[-1, 0]) > 0.01
+    else:
+        assert np.ptp(down[:, 0]) < 1e-3 and np.ptp(down[:, 1]) < 1e-3, "straight down"
     # no point of the way to the look comes lower than the retreat near the tower
     for P in (level, down):
         near = np.linalg.norm(P[:, :2] - tower_xy, axis=1) < 0.1
