@@ -39,7 +39,7 @@ def calibrate(settings: Settings) -> dict[str, Any]:
         t0 = skills.time()
         est, views, error = run_calibration(skills, settings, strategy.safe_pose(),
                                             t0 + cs.budget_s)
-        out: dict[str, Any] = {"views": len(views), "time_s": round(skills.time() - t0, 2),
+        out: dict[str, Any] = {"views": views, "time_s": round(skills.time() - t0, 2),
                                "error": error or None}
         if est is not None:
             t, w = correction_of(est.T_ee_camera, perception.T_ee_camera_believed)

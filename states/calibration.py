@@ -18,7 +18,7 @@ from motion import grasp
 from motion.trajectory import PLAN_ERRORS
 
 SETTLE_S = 0.2  # [s] held still before each calibration frame (the arm's lag dies out)
-FIRST_EXIT_LIFT = 0.15  # [m] straight up after the first views, before the turntable
+TURNTABLE_FIRST_LIFT = 0.15  # [m] straight up after the views, when the turntable comes next
 
 
 @dataclass(frozen=True)
@@ -115,17 +115,17 @@ def run_calibration(skills, settings, q_start: np.ndarray, deadline: float,
     """The whole routine over the skills: plan the views (the settings' plan unless given)
     from the mount perception uses, take the reachable ones (within
     settings.calibration.budget_s and the deadline [s]) and solve. Returns (estimate or None,
-    the views, the error when it failed: "" otherwise); perception uses the estimate from then
-    on."""
+    views taken, the error when it failed: "" otherwise); perception uses the estimate from
+    then on."""
     cs, perception = settings.calibration, skills.perception
     deadline = min(deadline, skills.time() + cs.budget_s)
     poses = view_poses(plan or view_plan(settings), perception.T_ee_camera)
     qs = reachable_views(poses, skills.ik, q_start)
     views = take_views(skills, qs, deadline)
     try:
-        return perception.calibrate(views, cs.height_sigma), views, ""
+        return perception.calibrate(views, cs.height_sigma), len(views), ""
     except Exception as err:  # noqa: BLE001 - a failed calibration leaves the mount as it was
-        return None, views, f"{type(err).__name__}: {err}"
+        return None, len(views), f"{type(err).__name__}: {err}"
 
 
 def calibrate(c) -> str:
@@ -136,24 +136,24 @@ def calibrate(c) -> str:
     When the strategy plays the turntable first (head to head), only the views of wrist yaws
     turntable_first_yaw_step_deg apart are taken, and the hand then lifts straight up: its
     time at the start is turntable time, and the other robot takes the blocks that pass
-    meanwhile. (The
-    plan's other views, taken at the turn to the static blocks, swung the hand into the tall
-    tower of dynamic blocks next to the static platform: red, 13 of 20 seeds.)"""
+    meanwhile. (The plan's other views, taken at the turn to the static blocks, swung red's
+    hand into its tall tower of dynamic blocks next to the static platform: 12 of 20 seeds.)"""
     sk, cs = c.skills, c.settings.calibration
     if not cs.online or not hasattr(sk.perception, "calibration_view"):
         return "ok"
     first = c.strategy.dynamic_first(c.bb)
     plan = view_plan(c.settings, cs.turntable_first_yaw_step_deg) if first else None
     t0 = sk.time()
-    est, views, error = run_calibration(sk, c.settings, c.strategy.safe_pose(), c.deadline,
-                                        plan)
-    if first:  # up from the last (tilted) view: the joint move from there to the turntable
-        try:  # dipped the fingertips under the floor (blue, every seed), and one back to the
-            sk.lift(FIRST_EXIT_LIFT, c.deadline)  # start pose swept the hand through a
-        except PLAN_ERRORS:  # static block
+    est, n, error = run_calibration(sk, c.settings, c.strategy.safe_pose(), c.deadline, plan)
+    if first:
+        # Up from the last (tilted) view: from there the joint move to the turntable dipped
+        # blue's fingertips under the floor on every seed, and one back to the start pose
+        # swept the hand through a static block.
+        try:
+            sk.lift(TURNTABLE_FIRST_LIFT, c.deadline)
+        except PLAN_ERRORS:
             pass  # the next move, gated like any other
     c.bb.now = sk.time()
-    n = len(views)
     if est is None:
         c.bb.fail(c.model.state, f"calibration failed ({n} views): {error}")
         c.bb.calibration = {"ok": False, "views": n, "reason": error}
