@@ -2,9 +2,10 @@
 
 The other team's controller has settings of its own - defaults, then `opponent.config` (a TOML
 file), then `opponent.overrides` (dotted.key=value) - for everything a team chooses: its
-strategy, limits, offsets, tolerances, safety margins, camera and its calibration. What belongs to the world is
-ours for both, whatever its sources say: the seed, the backend, the match clock, the arena, the
-simulator's physics and realism. The environment (`APP_*`) configures our side only.
+strategy, limits, offsets, tolerances, safety margins, camera and its calibration. What belongs
+to the world is ours for both, whatever its sources say: the seed, the backend, the match
+clock, the arena, the simulator's physics and realism. The environment (`APP_*`) configures
+our side only.
 """
 
 from __future__ import annotations

@@ -132,9 +132,9 @@ def _leave_tower(c: Context, T_goal: np.ndarray) -> bool:
     """After a place that rose to its pre-place height (a static block on the dynamic ones: a
     tall tower), the hand leaves level: a straight TCP line at the retreat height to above
     T_goal, turned as T_goal, or where that is out of reach, sideways only (to T_goal's y,
-    keeping x). A joint move from the retreat straight to a low goal swept the
-    forearm down across the tower's top (head to head, red seeds 0, 15 and 18: link 4 on the
-    top block, the tower down to one block). True when it moved; once per place."""
+    keeping x). A joint move from the retreat straight to a low goal swept the forearm down
+    across the tower's top (head to head, red seeds 0, 15 and 18: link 4 on the top block,
+    the tower down to one block). True when it moved; once per place."""
     z, c.leave_z = c.leave_z, None
     if z is None:
         return False
@@ -223,7 +223,7 @@ def _look_close(c: Context) -> bool:
     except PLAN_ERRORS:
         return False  # the scan's estimate it is
     down = _leave_tower(c, T_view)
-    if down:  # right above the look: straight down to it
+    if down:  # above the look (or level with it, aside): a straight line down to it
         try:
             sk.move_line(T_view, c.deadline, "down to the close look")
         except PLAN_ERRORS:
