@@ -68,7 +68,7 @@ class Context(Protocol):
     deadline: float  # [s] backend time the current state must be done by
     placed: tuple[str, str] | None  # (name, kind) of the block just released
     held_recoveries: int  # [1] Recover entries with a block held since the last place
-    leave_z: float | None  # [m] after a place on a tall tower: the height to leave it at
+    leave_level: bool  # a place on a tall tower retreated: the next move away starts level
 
 
 # -- helpers ------------------------------------------------------------------------------
@@ -135,20 +135,29 @@ def _leave_tower(c: Context, T_goal: np.ndarray) -> bool:
     keeping x). A joint move from the retreat straight to a low goal swept the forearm down
     across the tower's top (head to head, red seeds 0, 15 and 18: link 4 on the top block,
     the tower down to one block). True when it moved; once per place."""
-    z, c.leave_z = c.leave_z, None
-    if z is None:
+    if not c.leave_level:
         return False
+    c.leave_level = False
+    # where the retreat left the hand (nothing has moved since: Scan and the look only plan)
+    here = kinematics.forward(c.skills.q())
     T = np.array(T_goal, dtype=float)
-    T[2, 3] = max(z, T[2, 3])
+    T[2, 3] = max(here[2, 3], T[2, 3])
     aside = T.copy()  # only sideways: above a far goal the retreat height is out of reach
-    aside[0, 3] = kinematics.forward(c.skills.q())[0, 3]  # (red seed 18: x 0.59 m at 0.68 m)
-    for T_level in (T, aside):
+    aside[0, 3] = here[0, 3]  # (red seed 18: x 0.59 m at 0.68 m)
+    # out of reach level, both: the joint move, gated like any other
+    return _line_to_first(c, (T, aside), "away from the tower, level")
+
+
+def _line_to_first(c: Context, poses, what: str) -> bool:
+    """A straight TCP line to the first of the poses that can be planned; False (nothing
+    moved) when none can."""
+    for T in poses:
         try:
-            c.skills.move_line(T_level, c.deadline, "away from the tower, level")
+            c.skills.move_line(T, c.deadline, what)
             return True
         except PLAN_ERRORS:
             continue
-    return False  # out of reach level: the joint move, gated like any other
+    return False
 
 
 # -- Static -------------------------------------------------------------------------------
@@ -340,15 +349,14 @@ def transit(c: Context) -> str:
         T = place.T_preplace
         grasp = GraspPlan(c.bb.holding or "unknown", kind, T, T, T, place.q_seed)
         c.cycle = Cycle(grasp, place.q_seed, 0.0, place)
-    if place.rise_to is not None:
+    if place.rise_to is not None:  # as high as it reaches straight up (else no rise)
         T = kinematics.forward(c.skills.q())
+        raised = []
         for z in rise_heights(float(T[2, 3]), place.rise_to):
+            T = T.copy()
             T[2, 3] = z
-            try:
-                c.skills.move_line(T, c.deadline, "up before the transit")
-                break
-            except PLAN_ERRORS:
-                continue  # out of reach that high straight up: as high as it reaches
+            raised.append(T)
+        _line_to_first(c, raised, "up before the transit")
     c.skills.move_joints(c.skills.ik(place.T_preplace, place.q_seed), c.deadline, "transit")
     return "ok"
 
@@ -461,8 +469,7 @@ def retreat(c: Context) -> str:
     name, kind = c.placed or (c.cycle.grasp.name, c.cycle.grasp.kind)
     measure_tower(c, seen, place, name, kind)
     c.cycle, c.placed = None, None
-    if place.rise_to is not None:
-        c.leave_z = float(kinematics.forward(c.skills.q())[2, 3])
+    c.leave_level = place.rise_to is not None
     return "ok"
 
 
@@ -599,7 +606,7 @@ def dynamic_wait(c: Context) -> str:
     """Watch the turntable from the hover pose until a block comes within reach; go to the
     pre-grasp above where it will be and wait there until the timed descent is due."""
     bb, st, sk = c.bb, c.strategy, c.skills
-    c.leave_z = None  # the turntable: away from the tower by the watching pose's move
+    c.leave_level = False  # the turntable: away from the tower by the watching pose's move
     reason = st.should_stop(bb)
     plan = None if reason else st.dynamic(bb)
     if plan is None:
@@ -671,7 +678,7 @@ def dynamic_wait(c: Context) -> str:
 def recover(c: Context) -> str:
     bb, st, sk = c.bb, c.strategy, c.skills
     bb.recoveries += 1
-    c.leave_z = None  # Recover backs up and goes to the safe pose its own way
+    c.leave_level = False  # Recover backs up and goes to the safe pose its own way
     holding = sk.holding()
     if not holding:
         bb.holding = None
