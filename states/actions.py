@@ -430,8 +430,13 @@ def measure_tower(c: Context, detections, place: PlacePlan, name: str, kind: str
     size = arena.block_size
     before = bb.tower_count(size)
     near = _on_tower(c, detections, place)
-    if near:
-        top = max(near, key=lambda d: d.T_base_block[2, 3])
+    top = max(near, key=lambda d: d.T_base_block[2, 3]) if near else None
+    if top is not None and _hidden_on_top(c, detections, top, name):
+        bb.tower_height += size
+        bb.tower_measured = False
+        _fail(c, f"{name} not seen on the tower (the block below it is): height assumed one "
+                 "block higher")
+    elif top is not None:
         bb.tower_height = max(0.0, top.T_base_block[2, 3] + size / 2 - arena.platform_height)
         bb.tower_top_xy = (float(top.T_base_block[0, 3]), float(top.T_base_block[1, 3]))
         bb.tower_measured = True
@@ -444,6 +449,19 @@ def measure_tower(c: Context, detections, place: PlacePlan, name: str, kind: str
         bb.tower_blocks.append(name)
     else:
         _fail(c, f"{name} not on the tower: measured height {1000 * bb.tower_height:.0f} mm")
+
+
+def _hidden_on_top(c: Context, detections, top, name: str) -> bool:
+    """Whether a look shows the tower's top where it was before the place and the block just
+    placed nowhere: that block is then taken to stand on it unseen. From the high retreat over
+    a 7-8 block tower the block below shows a side tag while the new top's tag may not read
+    (head to head, blue seeds 4 and 17: the next block, placed one level too low, pressed on
+    the unseen one and the tower fell). A block that fell off shows elsewhere, or the top
+    lower than before."""
+    arena = c.settings.arena
+    height = top.T_base_block[2, 3] + arena.block_size / 2 - arena.platform_height
+    return (abs(height - c.bb.tower_height) < arena.block_size / 2
+            and not any(d.name == name for d in detections))
 
 
 def retreat(c: Context) -> str:

@@ -13,6 +13,7 @@ even after the diagram snapshot is regenerated.
 from __future__ import annotations
 
 import math
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -541,6 +542,78 @@ def test_a_block_not_seen_above_the_tower_is_not_counted(played):
     assert p.bb.stacked["static"] == 0 and p.bb.tower_blocks == []
     assert p.bb.tower_height == pytest.approx(0.0, abs=1e-9) and p.bb.tower_measured
     assert "cube0_static not on the tower: measured height 0 mm" in [
+        f["reason"] for f in p.result.failures]
+
+
+def _tower_blocks(detections) -> list:
+    """The detections standing on the tower's footprint, lowest first."""
+    near = [d for d in detections
+            if np.hypot(*(d.T_base_block[:2, 3] - np.asarray(TOWER_XY))) < BLOCK]
+    return sorted(near, key=lambda d: d.T_base_block[2, 3])
+
+
+class TopUnreadable(FakePerception):
+    """Test double: over a tower of two or more blocks, the top one's tags do not read (the
+    high look over a tall tower); the blocks below are seen."""
+
+    def update(self, frame):
+        out = super().update(frame)
+        tower = _tower_blocks(out)
+        if len(tower) < 2:
+            return out
+        return [d for d in out if d.name != tower[-1].name]
+
+
+@scenario("tower top unreadable")
+def _():
+    return play(TWO_STATIC, perception_cls=TopUnreadable)
+
+
+def test_a_placed_block_seen_nowhere_over_the_old_top_is_taken_to_stand_on_it(played):
+    """A look that shows the tower's top where it was before the place, and the block just
+    placed nowhere, counts that block on the tower one block higher (unmeasured): placing the
+    next block on the old top would press it onto the unseen one."""
+    p = played("tower top unreadable")
+    first, second = p.bb.tower_blocks
+    assert p.on_tower(first, 0) and p.on_tower(second, 1)
+    assert p.bb.stacked["static"] == 2
+    assert p.bb.tower_height == pytest.approx(2 * BLOCK) and not p.bb.tower_measured
+    assert [f["reason"] for f in p.result.failures if second in f["reason"]] == [
+        f"{second} not seen on the tower (the block below it is): height assumed one block "
+        "higher"]
+
+
+class FallsOffTheTower(FakePerception):
+    """Test double: sees the second block placed on the tower beside it on the platform (it
+    fell off), the first where it stands."""
+
+    def update(self, frame):
+        out = []
+        for d in super().update(frame):
+            tower = _tower_blocks([d])
+            if tower and d.T_base_block[2, 3] > PLATFORM_TOP + BLOCK:
+                T = d.T_base_block.copy()
+                T[0, 3] += 3 * BLOCK
+                T[2, 3] = PLATFORM_TOP + BLOCK / 2
+                d = dataclasses.replace(d, T_base_block=T)
+                self.known[d.name] = d
+            out.append(d)
+        return out
+
+
+@scenario("a block falls off the tower")
+def _():
+    return play(TWO_STATIC, perception_cls=FallsOffTheTower)
+
+
+def test_a_placed_block_seen_off_the_tower_is_not_counted(played):
+    """A block seen away from the tower after its place fell off: it is not counted, and the
+    tower keeps its measured height (the block below, seen where it was)."""
+    p = played("a block falls off the tower")
+    assert p.bb.stacked["static"] == 1 and len(p.bb.tower_blocks) == 1
+    assert p.bb.tower_height == pytest.approx(BLOCK, abs=1e-6) and p.bb.tower_measured
+    lost = [n for n in TWO_STATIC if n not in p.bb.tower_blocks]
+    assert f"{lost[0]} not on the tower: measured height 50 mm" in [
         f["reason"] for f in p.result.failures]
 
 
