@@ -336,24 +336,26 @@ def test_a_close_look_whose_line_down_is_unplannable_approaches_by_a_joint_move(
     assert _approach_off_line(robot, result) > 0.01, "a joint move, not the line"
 
 
-@pytest.mark.parametrize("above_out_of_reach", [False, True])
+@pytest.mark.parametrize("out_of_reach", ["", "above", "both"])
 def test_after_a_place_on_the_dynamic_blocks_the_hand_leaves_the_tower_level(
-        monkeypatch, above_out_of_reach):
+        monkeypatch, out_of_reach):
     """Dynamic first, a static block placed on the dynamic ones (its plan rose to the pre-place
     height): the next move away, to the close look at the next static block, is a straight
     line at the retreat height to right above the look, then straight down. The joint move
     from the retreat to the look swept the forearm down across the tower's top (head to head,
     red seeds 0, 15 and 18: link 4 on the top block, the tower down to one block). Where the
     line to above the look is out of reach (red seed 18: x 0.59 m at 0.68 m), the level line
-    goes sideways only (to the look's y, keeping x), then down to the look."""
+    goes sideways only (to the look's y, keeping x), then down to the look. Where neither
+    level line can be planned, the look is reached by the joint move, as before."""
     labels: list[tuple[str, int]] = []  # (label, index of its path in robot.paths): moves made
     for meth in ("move_line", "move_joints"):
         orig = getattr(Skills, meth)
 
         def wrapped(self, goal, deadline, what="", _orig=orig, _meth=meth):
             x_now = kinematics.forward(self.q())[0, 3]
-            if (above_out_of_reach and what == "away from the tower, level"
-                    and abs(goal[0, 3] - x_now) > 1e-6):
+            if what == "away from the tower, level" and (
+                    out_of_reach == "both"
+                    or (out_of_reach == "above" and abs(goal[0, 3] - x_now) > 1e-6)):
                 raise TrajectoryError("line out of reach (test)")
             n = len(robot.paths)
             out = _orig(self, goal, deadline, what)
@@ -378,13 +380,16 @@ def test_after_a_place_on_the_dynamic_blocks_the_hand_leaves_the_tower_level(
     i = retreats[1]  # the first static block on the dynamic one
     tower_xy = robot.paths[labels[i][1]][-1][:2]  # the retreat ends over the column
     z_retreat = robot.paths[labels[i + 1][1] - 1][-1][2]  # where the hand is before leaving
+    if out_of_reach == "both":
+        assert names[i + 1] == "close look", names[i: i + 3]
+        return
     assert names[i + 1: i + 3] == ["away from the tower, level", "down to the close look"]
     level, down = robot.paths[labels[i + 1][1]], robot.paths[labels[i + 2][1]]
     assert np.ptp(level[:, 2]) < 1e-3 and level[0, 2] == pytest.approx(z_retreat, abs=1e-3)
     assert np.linalg.norm(level[-1, :2] - tower_xy) > 0.1
     look = down[-1]
     assert level[-1, 1] == pytest.approx(look[1], abs=1e-3)
-    if above_out_of_reach:  # sideways only, then the line down to the look is slanted
+    if out_of_reach == "above":  # sideways only, then the line down to the look is slanted
         assert np.ptp(level[:, 0]) < 1e-3 and abs(look[0] - level[-1, 0]) > 0.01
     else:
         assert np.ptp(down[:, 0]) < 1e-3 and np.ptp(down[:, 1]) < 1e-3, "straight down"
@@ -451,3 +456,22 @@ def test_rise_heights_step_down_from_the_top_while_above_the_start():
     assert rise_heights(0.66, 0.68) == []  # already within half a step
     assert rise_heights(0.60, 0.68) == pytest.approx([0.68, 0.63])
     assert rise_heights(0.7, 0.68) == [] and RISE_STEP == pytest.approx(0.05)
+    z = 0.4
+    assert rise_heights(z, z + RISE_STEP / 2) == []  # exactly half a step above: no rise
+
+
+@pytest.mark.parametrize("dx, dy, over", [(0.04, 0.04, False), (0.04, 0.0, True),
+                                          (0.0, 0.04, True), (0.03, 0.03, True),
+                                          (0.0, 0.06, False), (-0.06, 0.0, False)])
+def test_over_the_tower_is_within_a_block_of_its_column_in_both_axes(dx, dy, over):
+    """Recover counts a dynamic block it sets down as carried off only with the TCP within a
+    block's length of the tower column, measured in x and y together."""
+    from types import SimpleNamespace
+
+    from states.actions import _over_tower
+
+    q = np.asarray(panda.Q_NEUTRAL, dtype=float)
+    T = kinematics.forward(q)
+    c = SimpleNamespace(skills=SimpleNamespace(q=lambda: q), settings=Settings())
+    place = SimpleNamespace(tower_xy=(T[0, 3] + dx, T[1, 3] + dy))
+    assert _over_tower(c, place) is over

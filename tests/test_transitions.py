@@ -1015,6 +1015,12 @@ def test_recover_counts_no_block_it_did_not_release(played):
     assert p.failures_in("Recover") == []
     assert p.bb.tower_blocks == [] and p.bb.stacked["static"] == 0
     assert p.bb.tower_height == 0.0 and p.bb.holding is None
+    # the re-scan moves as the first scan did: only to its poses (Recover leaves no level
+    # move away from the tower pending; it went to the safe pose its own way)
+    first = p.entered("Static_Scan")
+    again = i + 1  # the record entering the re-scan
+    assert p.executes_at[again + 1] - p.executes_at[again] == \
+        p.executes_at[first + 1] - p.executes_at[first] > 0
 
 
 class BlindRetreatThenDrops(DropsThenFaults):
