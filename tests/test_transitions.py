@@ -496,19 +496,37 @@ class TowerBlind(FakePerception):
                 if np.hypot(*(d.T_base_block[:2, 3] - np.asarray(TOWER_XY))) > BLOCK]
 
 
-class TowerLow(FakePerception):
-    """Test double: sees the tower one block lower than it stands."""
+def _tower_blocks(detections) -> list:
+    """The detections standing on the tower's footprint, lowest first."""
+    near = [d for d in detections
+            if np.hypot(*(d.T_base_block[:2, 3] - np.asarray(TOWER_XY))) < BLOCK]
+    return sorted(near, key=lambda d: d.T_base_block[2, 3])
+
+
+class SeesTowerBlocksMoved(FakePerception):
+    """Test double: sees each block standing on the tower where `moved` puts it (None: where
+    it stands)."""
+
+    def moved(self, T: np.ndarray) -> np.ndarray | None:
+        raise NotImplementedError
 
     def update(self, frame):
         out = []
         for d in super().update(frame):
-            if np.hypot(*(d.T_base_block[:2, 3] - np.asarray(TOWER_XY))) < BLOCK:
-                T = d.T_base_block.copy()
-                T[2, 3] -= BLOCK
-                d = type(d)(d.name, d.block, d.kind, T, d.t, d.tags, d.frames, d.confidence)
+            T = self.moved(d.T_base_block.copy()) if _tower_blocks([d]) else None
+            if T is not None:
+                d = dataclasses.replace(d, T_base_block=T)
                 self.known[d.name] = d
             out.append(d)
         return out
+
+
+class TowerLow(SeesTowerBlocksMoved):
+    """Test double: sees the tower one block lower than it stands."""
+
+    def moved(self, T):
+        T[2, 3] -= BLOCK
+        return T
 
 
 @scenario("tower not seen")
@@ -545,13 +563,6 @@ def test_a_block_not_seen_above_the_tower_is_not_counted(played):
         f["reason"] for f in p.result.failures]
 
 
-def _tower_blocks(detections) -> list:
-    """The detections standing on the tower's footprint, lowest first."""
-    near = [d for d in detections
-            if np.hypot(*(d.T_base_block[:2, 3] - np.asarray(TOWER_XY))) < BLOCK]
-    return sorted(near, key=lambda d: d.T_base_block[2, 3])
-
-
 class TopUnreadable(FakePerception):
     """Test double: over a tower of two or more blocks, the top one's tags do not read (the
     high look over a tall tower); the blocks below are seen."""
@@ -583,22 +594,16 @@ def test_a_placed_block_seen_nowhere_over_the_old_top_is_taken_to_stand_on_it(pl
         "higher"]
 
 
-class FallsOffTheTower(FakePerception):
+class FallsOffTheTower(SeesTowerBlocksMoved):
     """Test double: sees the second block placed on the tower beside it on the platform (it
     fell off), the first where it stands."""
 
-    def update(self, frame):
-        out = []
-        for d in super().update(frame):
-            tower = _tower_blocks([d])
-            if tower and d.T_base_block[2, 3] > PLATFORM_TOP + BLOCK:
-                T = d.T_base_block.copy()
-                T[0, 3] += 3 * BLOCK
-                T[2, 3] = PLATFORM_TOP + BLOCK / 2
-                d = dataclasses.replace(d, T_base_block=T)
-                self.known[d.name] = d
-            out.append(d)
-        return out
+    def moved(self, T):
+        if T[2, 3] <= PLATFORM_TOP + BLOCK:
+            return None
+        T[0, 3] += 3 * BLOCK
+        T[2, 3] = PLATFORM_TOP + BLOCK / 2
+        return T
 
 
 @scenario("a block falls off the tower")
