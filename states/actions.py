@@ -425,7 +425,9 @@ def _new_top_seen(c: Context, detections, place: PlacePlan) -> bool:
 
 
 def measure_tower(c: Context, detections, place: PlacePlan, name: str, kind: str) -> None:
-    """Set the tower height from this look's detections near the tower; count the block."""
+    """Set the tower height from this look's detections near the tower (one block higher,
+    unmeasured, when they show nothing, or only the old top and the block nowhere); count the
+    block."""
     bb, arena = c.bb, c.settings.arena
     size = arena.block_size
     before = bb.tower_count(size)
@@ -453,11 +455,13 @@ def measure_tower(c: Context, detections, place: PlacePlan, name: str, kind: str
 
 def _hidden_on_top(c: Context, detections, top, name: str) -> bool:
     """Whether a look shows the tower's top where it was before the place and the block just
-    placed nowhere: that block is then taken to stand on it unseen. From the high retreat over
-    a 7-8 block tower the block below shows a side tag while the new top's tag may not read
-    (head to head, blue seeds 4 and 17: the next block, placed one level too low, pressed on
-    the unseen one and the tower fell). A block that fell off shows elsewhere, or the top
-    lower than before."""
+    placed nowhere: that block is then taken to stand on it unseen. Traced looks from the high
+    retreat over a 7-8 block tower show the block below the new top by a side tag, and the
+    top's tag does not always read from there. Head to head, blue seeds 4 and 17 (one match
+    each in 20) measured their level-8 block "not on the tower" at the level-7 height; the
+    next block went to level 8 again, pressed on something and the tower fell: the unseen
+    block, as far as those rows tell. A block that fell off shows elsewhere, or the top lower
+    than before."""
     arena = c.settings.arena
     height = top.T_base_block[2, 3] + arena.block_size / 2 - arena.platform_height
     return (abs(height - c.bb.tower_height) < arena.block_size / 2
