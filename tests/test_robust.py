@@ -475,3 +475,61 @@ def test_over_the_tower_is_within_a_block_of_its_column_in_both_axes(dx, dy, ove
     c = SimpleNamespace(skills=SimpleNamespace(q=lambda: q), settings=Settings())
     place = SimpleNamespace(tower_xy=(T[0, 3] + dx, T[1, 3] + dy))
     assert _over_tower(c, place) is over
+
+
+@pytest.mark.parametrize("above_reachable", [True, False])
+def test_a_turntable_pre_grasp_is_reached_from_above_or_by_one_joint_move(monkeypatch,
+                                                                        above_reachable):
+    """The hand goes to a turntable grasp's pre-grasp by a joint move to the pose straight
+    above it and a line down; where that pose is out of reach, by one joint move to the
+    pre-grasp itself. Either way the block is caught and stacked."""
+    from states import actions
+
+    if not above_reachable:
+        monkeypatch.setattr(actions, "_above_pregrasp", lambda c, g, q_pre: None)
+    moves: list[tuple[str, str]] = []  # (method, label) of each move made
+    for meth in ("move_line", "move_joints"):
+        orig = getattr(Skills, meth)
+
+        def wrapped(self, goal, deadline, what="", _orig=orig, _meth=meth):
+            out = _orig(self, goal, deadline, what)
+            moves.append((_meth, what))
+            return out
+
+        monkeypatch.setattr(Skills, meth, wrapped)
+    s = _settings(static_only=False, duration=200.0)
+    world = FakeWorld({"cube8_dynamic": ring_block(-70.0, 0.4)}, turntable_xy=TURNTABLE_XY)
+    result = run_match(FakeRobot(world), FakePerception(world), s, get_strategy("tower")(s), 200.0)
+    assert result.stacked["dynamic"] == 1, result.failures
+    i = moves.index(("move_line" if above_reachable else "move_joints", "to the pre-grasp"))
+    if above_reachable:
+        assert moves[i - 1] == ("move_joints", "above the pre-grasp")
+    else:
+        assert ("move_joints", "above the pre-grasp") not in moves
+
+
+@pytest.mark.parametrize("turn", ["", "the turntable is empty"])
+def test_the_dynamic_phase_ends_in_the_static_blocks_or_the_match(turn):
+    """The dynamic phase ends, for a reason: where the strategy turns to the static blocks
+    (it played the turntable first), 'cleared', with no stop reason and the turn's reason
+    recorded; else 'stop', with the reason."""
+    from types import SimpleNamespace
+
+    from states.actions import _end_dynamic
+
+    asked = []
+
+    def turn_static(bb, idle_s):
+        asked.append((bb, idle_s))
+        return turn
+
+    bb = SimpleNamespace(stop_reason="before", static_turn="before")
+    c = SimpleNamespace(bb=bb, strategy=SimpleNamespace(turn_static=turn_static))
+    out = _end_dynamic(c, "no block within reach")
+    assert asked == [(bb, math.inf)]  # the phase is over: as if idle for ever
+    if turn:
+        assert out == "cleared" and bb.stop_reason == ""
+        assert bb.static_turn == "the turntable is empty (no block within reach)"
+    else:
+        assert out == "stop" and bb.stop_reason == "no block within reach"
+        assert bb.static_turn == "before"
