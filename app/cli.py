@@ -86,11 +86,16 @@ def _dispatch(args: argparse.Namespace) -> int:
         _reject(args, ("seed", "report"), "eval (use --seeds A:B and --out FILE)")
         out = _output_path(args.out, "--out")
         settings = _load(args)
+        reports = _reports_folder(args.reports) if args.reports else None
         if getattr(args, "ablate", False):
             if args.engine != "local" or args.address is not None:
                 raise UsageError("--ablate runs on --engine local only")
+            if reports is not None:
+                raise UsageError("--reports: not with --ablate (its variants play the same "
+                                 "seeds)")
             return run_ablation(settings, args.seeds, args.workers or 1, out)
-        return run_eval(settings, args.seeds, args.workers, out, args.engine, args.address)
+        return run_eval(settings, args.seeds, args.workers, out, args.engine, args.address,
+                        reports)
     if command == "tune":
         _reject(args, ("seed", "report"), "tune (use --seeds A:B and --out FILE)")
         from app import tune
@@ -206,16 +211,21 @@ def run_diagram(fmt: str, out: Path | None) -> int:
 
 
 def run_eval(settings: Settings, seeds: range, workers: int | None, out: Path,
-             engine: str = "local", address: str | None = None) -> int:
+             engine: str = "local", address: str | None = None,
+             reports: Path | None = None) -> int:
     """Play one match per seed on `engine` (`workers` processes, or Ray's CPUs); write the
-    eval JSON to `out`. Interrupted: what finished is written, exit 130."""
+    eval JSON to `out` (and each match's run report into the folder `reports`, made here if
+    missing). Interrupted: what finished is written, exit 130."""
     from app import engines
     from app import eval as evaluation
 
     try:
         chosen = engines.make(engine, workers, address)
+        if reports is not None:
+            reports.mkdir(exist_ok=True)
         with chosen:
-            result = evaluation.run(settings, seeds, workers or 1, engine=chosen)
+            result = evaluation.run(settings, seeds, workers or 1, engine=chosen,
+                                    reports=reports)
     except engines.EngineError as exc:
         raise UsageError(str(exc)) from None
     write_json_atomic(out, result)
@@ -299,6 +309,15 @@ def _jsonable(obj: Any) -> Any:
     if hasattr(obj, "tolist"):  # numpy arrays and scalars
         return _jsonable(obj.tolist())
     raise TypeError(f"cannot write {type(obj).__name__} as JSON")
+
+
+def _reports_folder(value: str) -> Path:
+    """--reports: a folder (made at the start if missing) in an existing, writable one."""
+    path = Path(value)
+    if path.exists() and not path.is_dir():
+        raise UsageError(f"--reports {value!r}: is a file, expected a folder")
+    _output_path(str(path / "report.json") if path.is_dir() else value, "--reports")
+    return path
 
 
 def _output_path(value: str, flag: str) -> Path:
@@ -430,6 +449,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="seeds A to B-1")
     _add_engine(p)
     p.add_argument("--out", metavar="FILE", required=True, help="eval JSON (written at the end)")
+    p.add_argument("--reports", metavar="DIR", default=None,
+                   help="also write each match's run report there, as TEAM_seedN.json (the "
+                        "folder is made if missing; with Ray, on each node's disk)")
     p.add_argument("--ablate", action="store_true",
                    help="play the nominal arena, each realism effect alone and all together; "
                         "print the table")

@@ -8,11 +8,13 @@ is shared between processes). Ctrl-C cancels what is outstanding and keeps what 
 
 from __future__ import annotations
 
+import functools
 import math
 import statistics
 import sys
 import time
 import traceback
+from pathlib import Path
 from typing import Any, Callable, TextIO
 
 from settings.model import Settings
@@ -80,14 +82,25 @@ def _crash_row(settings: Settings, seed: int, error: str, wall_s: float | None) 
             "error": error}
 
 
-def _play_one(settings_json: str, seed: int) -> dict[str, Any]:
-    """Worker: one match; never raises (a crash becomes the row's error)."""
+def report_name(team: str, seed: int) -> str:
+    """The file name of one match's run report in an eval's --reports folder."""
+    return f"{team}_seed{seed}.json"
+
+
+def _play_one(settings_json: str, seed: int, reports: str | None = None) -> dict[str, Any]:
+    """Worker: one match; never raises (a crash becomes the row's error). With `reports` (a
+    folder) it also writes the match's whole run report there, as `report_name` says."""
     from app.match import play
 
     settings = Settings.model_validate_json(settings_json).model_copy(update={"seed": seed})
     start = time.perf_counter()
     try:
-        return summarize(play(settings))
+        report = play(settings)
+        if reports is not None:
+            from app.cli import write_json_atomic
+
+            write_json_atomic(Path(reports) / report_name(settings.team, seed), report)
+        return summarize(report)
     except Exception as exc:  # recorded, not re-raised: one crash must not stop the others
         row = _crash_row(settings, seed, f"{type(exc).__name__}: {exc}",
                          round(time.perf_counter() - start, 2))
@@ -183,12 +196,18 @@ def run(
     workers: int,
     worker: Callable[[str, int], dict[str, Any]] = _play_one,
     engine=None,
+    reports: Path | None = None,
 ) -> dict[str, Any]:
     """All seeds' matches, one job `worker(settings_json, seed)` each, on `engine` (an entered
     app.engines engine; default: a local pool of `workers`); the eval JSON of DESIGN section 5.
+    With `reports` (an existing folder), `worker(settings_json, seed, reports=...)` also writes
+    each match's run report there.
 
     Interrupted (Ctrl-C): the finished rows only, `interrupted` true and the `cancelled` seeds."""
     from app import engines
+
+    if reports is not None:  # a module-level function and a str: picklable for any engine
+        worker = functools.partial(worker, reports=str(reports))
 
     blob = settings.model_dump_json()
     bar = Progress(len(seeds))

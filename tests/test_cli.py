@@ -140,6 +140,23 @@ def test_eval_arguments_are_checked(capsys, no_app_env, tmp_path):
     assert not list(tmp_path.iterdir()), "nothing is written on bad input"
 
 
+def test_eval_reports_folder_is_checked_before_any_match(capsys, no_app_env, tmp_path):
+    """--reports names a folder: a file there, a missing parent folder, or --ablate beside it
+    fails up front with one line naming --reports, and nothing is written or made."""
+    out = str(tmp_path / "eval.json")
+    a_file = tmp_path / "taken"
+    a_file.write_text("x")
+    msg = _main_error(capsys, "eval", "--seeds", "0:2", "--out", out, "--reports", str(a_file))
+    assert "--reports" in msg and "is a file" in msg
+    msg = _main_error(capsys, "eval", "--seeds", "0:2", "--out", out,
+                      "--reports", str(tmp_path / "no" / "reports"))
+    assert "--reports" in msg and "does not exist" in msg
+    msg = _main_error(capsys, "eval", "--seeds", "0:2", "--out", out, "--ablate",
+                      "--profile", "hardware", "--reports", str(tmp_path / "reports"))
+    assert "--reports" in msg and "--ablate" in msg
+    assert [p.name for p in tmp_path.iterdir()] == ["taken"]
+
+
 def test_parse_seeds_is_half_open():
     """'3:7' means seeds 3, 4, 5 and 6."""
     assert list(cli.parse_seeds("3:7")) == [3, 4, 5, 6]

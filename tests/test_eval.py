@@ -38,6 +38,22 @@ def test_a_crash_is_recorded_in_its_row_and_the_other_matches_go_on(monkeypatch)
     assert "RuntimeError" in evaluation.table(result)
 
 
+def test_reports_writes_each_finished_match_s_report(monkeypatch, tmp_path):
+    """With a reports folder each match's whole run report is written there as
+    TEAM_seedN.json (a crashed match has none); the rows are as without it."""
+    import json
+
+    monkeypatch.setattr(app.match, "play", _fake_report)
+    monkeypatch.setattr("sys.stderr", io.StringIO())
+    result = evaluation.run(Settings(team="red"), range(0, 3), workers=1, reports=tmp_path)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["red_seed0.json", "red_seed2.json"]
+    assert json.loads((tmp_path / "red_seed2.json").read_text()) == _fake_report(
+        Settings(team="red", seed=2))
+    plain = evaluation.run(Settings(team="red"), range(0, 3), workers=1)
+    strip = lambda rows: [{k: v for k, v in r.items() if k != "traceback"} for r in rows]  # noqa: E731
+    assert strip(result["runs"]) == strip(plain["runs"])
+
+
 def _released(t: float) -> dict:
     return {"t": t, "source": "Dynamic_Place_Release", "dest": "Dynamic_Place_Retreat",
             "trigger": "ok"}
