@@ -533,3 +533,28 @@ def test_the_dynamic_phase_ends_in_the_static_blocks_or_the_match(turn):
     else:
         assert out == "stop" and bb.stop_reason == "no block within reach"
         assert bb.static_turn == "before"
+
+
+def test_an_unplannable_intercept_is_recorded_and_the_block_watched_on(monkeypatch):
+    """When the moves of an intercept cannot be planned, the intercept is given up with a
+    failure naming the block and the error, and the block is watched on and caught later."""
+    from states import actions
+
+    duration = actions._pregrasp_duration
+    calls = []
+
+    def first_unplannable(c, g, q_pre, q_above):
+        calls.append(g.name)
+        if len(calls) == 1:
+            raise TrajectoryError("no path (test)")
+        return duration(c, g, q_pre, q_above)
+
+    monkeypatch.setattr(actions, "_pregrasp_duration", first_unplannable)
+    s = _settings(static_only=False, duration=200.0)
+    world = FakeWorld({"cube8_dynamic": ring_block(-70.0, 0.4)}, turntable_xy=TURNTABLE_XY)
+    result = run_match(FakeRobot(world), FakePerception(world), s, get_strategy("tower")(s), 200.0)
+    reasons = [f["reason"] for f in result.failures]
+    assert reasons[0] == ("intercept of cube8_dynamic unplannable: TrajectoryError: no path "
+                          "(test)"), reasons
+    assert result.failures[0]["state"] == "Dynamic_DynamicWait"
+    assert result.stacked["dynamic"] == 1 and len(calls) > 1
