@@ -433,13 +433,14 @@ def measure_tower(c: Context, detections, place: PlacePlan, name: str, kind: str
     before = bb.tower_count(size)
     near = _on_tower(c, detections, place)
     top = max(near, key=lambda d: d.T_base_block[2, 3]) if near else None
-    if top is not None and _hidden_on_top(c, detections, top, name):
+    height = None if top is None else top.T_base_block[2, 3] + size / 2 - arena.platform_height
+    if top is not None and _hidden_on_top(c, detections, height, name):
         bb.tower_height += size
         bb.tower_measured = False
         _fail(c, f"{name} not seen on the tower (the block below it is): height assumed one "
                  "block higher")
     elif top is not None:
-        bb.tower_height = max(0.0, top.T_base_block[2, 3] + size / 2 - arena.platform_height)
+        bb.tower_height = max(0.0, height)
         bb.tower_top_xy = (float(top.T_base_block[0, 3]), float(top.T_base_block[1, 3]))
         bb.tower_measured = True
     else:
@@ -453,18 +454,17 @@ def measure_tower(c: Context, detections, place: PlacePlan, name: str, kind: str
         _fail(c, f"{name} not on the tower: measured height {1000 * bb.tower_height:.0f} mm")
 
 
-def _hidden_on_top(c: Context, detections, top, name: str) -> bool:
-    """Whether a look shows the tower's top where it was before the place and the block just
-    placed nowhere: that block is then taken to stand on it unseen. Traced looks from the high
+def _hidden_on_top(c: Context, detections, height: float, name: str) -> bool:
+    """Whether a look shows the tower's top (its top face `height` [m] above the platform)
+    where it was before the place and the block just placed nowhere: that block is then taken
+    to stand on it unseen. Traced looks from the high
     retreat over a 7-8 block tower show the block below the new top by a side tag, and the
     top's tag does not always read from there. Head to head, blue seeds 4 and 17 (one match
     each in 20) measured their level-8 block "not on the tower" at the level-7 height; the
     next block went to level 8 again, pressed on something and the tower fell: the unseen
     block, as far as those rows tell. A block that fell off shows elsewhere, or the top lower
     than before."""
-    arena = c.settings.arena
-    height = top.T_base_block[2, 3] + arena.block_size / 2 - arena.platform_height
-    return (abs(height - c.bb.tower_height) < arena.block_size / 2
+    return (abs(height - c.bb.tower_height) < c.settings.arena.block_size / 2
             and not any(d.name == name for d in detections))
 
 
