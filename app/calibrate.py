@@ -79,6 +79,9 @@ def summary(result: dict[str, Any]) -> str:
         f"residual {est.residual_px:.2f} px RMS over {est.tags} tags, {est.views} views "
         f"({est.dropped} tags dropped), translation 1-sigma {est.std_mm:.2f} mm, "
         f"{result['time_s']:.1f} s",
+        "joint encoder offsets fitted (measured - true, joints 2-6): "
+        + (", ".join(f"{v:+.2f}" for v in est.joint_offsets_mrad[1:6]) + " mrad"
+           if any(est.joint_offsets_mrad) else "none"),
     ]
     if "error_vs_true" in result:
         e = result["error_vs_true"]

@@ -239,6 +239,11 @@ class CalibrationSettings(_Group):
         0.003, gt=0, le=0.05, description="[m] 1-sigma of a static block's resting height "
         "(the platform's top) in the calibration",
     )
+    joint_sigma: float = Field(
+        0.002, ge=0, le=0.02, description="[rad] 1-sigma of an encoder offset of joints 2-6, "
+        "fitted with the mount (each view's kinematic error then does not land on the mount); "
+        "0 takes the measured joints as exact",
+    )
     view_distance: float = Field(
         0.32, ge=0.15, le=0.6, description="[m] camera to the static platform's centre"
     )

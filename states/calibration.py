@@ -76,8 +76,8 @@ def reachable_views(poses, ik, q_start: np.ndarray) -> list[np.ndarray]:
 
 
 def take_views(skills, qs, deadline: float, settle_s: float = SETTLE_S) -> list:
-    """Move to each configuration, hold still, and hand the frame to perception's
-    `calibration_view`; returns the views (frames with no known tag are skipped). A move that
+    """Move to each configuration, hold still, and hand the frame and the measured joints to
+    perception's `calibration_view`; returns the views (frames with no known tag are skipped). A move that
     cannot be planned is skipped; the deadline [s] is never passed."""
     views = []
     for q in qs:
@@ -88,7 +88,8 @@ def take_views(skills, qs, deadline: float, settle_s: float = SETTLE_S) -> list:
         except PLAN_ERRORS:
             continue
         skills.wait(settle_s, deadline)
-        view = skills.perception.calibration_view(skills.robot.camera())
+        frame = skills.robot.camera()  # the arm stands still: its joints now are the frame's
+        view = skills.perception.calibration_view(frame, skills.robot.joint_state().q)
         if view is not None:
             views.append(view)
     return views
@@ -123,7 +124,8 @@ def run_calibration(skills, settings, q_start: np.ndarray, deadline: float,
     qs = reachable_views(poses, skills.ik, q_start)
     views = take_views(skills, qs, deadline)
     try:
-        return perception.calibrate(views, cs.height_sigma), len(views), ""
+        return (perception.calibrate(views, cs.height_sigma, joint_sigma=cs.joint_sigma),
+                len(views), "")
     except Exception as err:  # noqa: BLE001 - a failed calibration leaves the mount as it was
         return None, len(views), f"{type(err).__name__}: {err}"
 

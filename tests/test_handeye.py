@@ -45,11 +45,13 @@ def _blocks(rng: np.random.Generator) -> dict[int, np.ndarray]:
 
 
 def _views(blocks, T_true, rng, T_believed=panda.T_EE_CAMERA, noise=2.0,
-           tag_errors=None) -> list[View]:
+           tag_errors=None, joint_offsets=None) -> list[View]:
     """Views from every reachable pose of PLAN: the image rendered through the true mount,
-    the TCP pose from FK (what the robot knows)."""
+    the TCP pose from FK of the measured joints (what the robot knows; measured = true +
+    joint_offsets [rad])."""
     det, K = TagDetector(), synth.intrinsics()
     views, q = [], panda.Q_NEUTRAL
+    offsets = np.zeros(7) if joint_offsets is None else np.asarray(joint_offsets, float)
     for T in view_poses(PLAN, T_believed):
         try:
             q = kinematics.inverse(T, q)
@@ -59,7 +61,8 @@ def _views(blocks, T_true, rng, T_believed=panda.T_EE_CAMERA, noise=2.0,
         tags = tuple(det.corners(synth.render(blocks, T_ee @ T_true, K, noise=noise, rng=rng,
                                               tag_errors=tag_errors)))
         if tags:
-            views.append(View(T_ee, K, tags))
+            q_measured = q + offsets
+            views.append(View(kinematics.forward(q_measured), K, tags, q_measured))
     return views
 
 
@@ -108,6 +111,44 @@ def test_tags_glued_off_their_faces_centre_do_not_tilt_the_mount(monkeypatch):
     monkeypatch.setattr(handeye_fit, "TAG_PLACEMENT_RAD", 1e-7)
     pinned = solve_mount(views, panda.T_EE_CAMERA, _priors())
     assert mount_error(pinned.T_ee_camera, T_true)[1] > ROTATION_TOL_DEG
+
+
+JOINT_OFFSETS = np.array([0.6, 0.8, 2.2, 1.4, 1.5, -1.1, 0.4]) * 1e-3  # [rad] measured - true
+
+
+def test_joint_encoder_offsets_are_fitted_with_the_mount():
+    """Encoder offsets of a few mrad (each view's forward kinematics off by a different
+    amount): fitting those of joints 2-6 with the mount keeps it within the target and finds
+    them to 0.3 mrad; taking the joints as exact, the same views move the mount past 3 mm."""
+    rng = np.random.default_rng(1)
+    translation, rotation = CASES[1]
+    T_true = with_correction(panda.T_EE_CAMERA, translation, rotation)
+    views = _views(_blocks(rng), T_true, rng, joint_offsets=JOINT_OFFSETS)
+    est = solve_mount(views, panda.T_EE_CAMERA, _priors(), fk=kinematics.forward,
+                      joint_sigma=0.002)
+    mm, deg = mount_error(est.T_ee_camera, T_true)
+    assert mm <= TRANSLATION_TOL_MM and deg <= ROTATION_TOL_DEG, f"{mm:.2f} mm {deg:.3f} deg"
+    fitted = np.array(est.joint_offsets_mrad)
+    np.testing.assert_allclose(fitted[1:6], 1000 * JOINT_OFFSETS[1:6], atol=0.3)
+    assert fitted[0] == 0.0 and fitted[6] == 0.0, "joints 1 and 7 are not observable"
+    assert est.as_dict()["joint_offsets_mrad"] == [round(v, 3) for v in fitted]
+
+    exact = solve_mount(views, panda.T_EE_CAMERA, _priors())
+    assert mount_error(exact.T_ee_camera, T_true)[0] > TRANSLATION_TOL_MM
+    assert exact.joint_offsets_mrad == (0.0,) * 7
+
+
+def test_views_without_their_joints_take_the_kinematics_as_measured():
+    """A view that does not carry its joints (another backend's frames): no offset is fitted,
+    and the estimate is the one without `fk`."""
+    rng = np.random.default_rng(4)
+    T_true = with_correction(panda.T_EE_CAMERA, *CASES[2])
+    views = [View(v.T_base_ee, v.K, v.tags) for v in _views(_blocks(rng), T_true, rng)]
+    est = solve_mount(views, panda.T_EE_CAMERA, _priors(), fk=kinematics.forward,
+                      joint_sigma=0.002)
+    plain = solve_mount(views, panda.T_EE_CAMERA, _priors())
+    assert est.joint_offsets_mrad == (0.0,) * 7
+    np.testing.assert_allclose(est.T_ee_camera, plain.T_ee_camera, atol=1e-12)
 
 
 def test_a_wrong_platform_height_costs_little():
@@ -243,14 +284,18 @@ class CalibratingPerception(FakePerception):
         self.views: list[np.ndarray] = []
         self.calls = 0
         self.sizes: list[int] = []  # views per calibrate call
+        self.joint_sigmas: list[float] = []  # [rad] the joint-offset prior per calibrate call
+        self.joints: list = []  # the measured joints handed over with each view
         self.fail = fail
 
-    def calibration_view(self, frame):
+    def calibration_view(self, frame, q=None):
         self.views.append(frame.T_base_camera)
+        self.joints.append(q)
         return frame.T_base_camera
 
-    def calibrate(self, views, height_sigma):
+    def calibrate(self, views, height_sigma, extra=None, joint_sigma=0.0):
         self.calls += 1
+        self.joint_sigmas.append(joint_sigma)
         self.sizes.append(len(views))
         if self.fail:
             raise RuntimeError("no block seen")
@@ -269,8 +314,9 @@ def _play(perception_fail=False, online=True):
 
 def test_calibrate_state_views_the_static_platform_from_many_orientations():
     """The match starts in Calibrate: the camera looks at the static platform from every
-    reachable planned view (several wrist yaws, tilted and not), the estimate is recorded,
-    and the static phase then stacks the block."""
+    reachable planned view (several wrist yaws, tilted and not), each view handed over with
+    the joints it was taken at, the estimate (with the settings' joint-offset prior) is
+    recorded, and the static phase then stacks the block."""
     result, perception, s = _play()
     assert result.transitions[0]["dest"] == "Calibrate"
     assert result.transitions[1]["source"] == "Calibrate"
@@ -284,6 +330,10 @@ def test_calibrate_state_views_the_static_platform_from_many_orientations():
         assert off_axis < AIM_TOL, f"camera axis misses the target by {off_axis * 1000:.1f} mm"
         yaws.add(round(math.degrees(math.atan2(T[1, 0], T[0, 0]))))
     assert len(yaws) >= 6, yaws
+    for T, q in zip(perception.views, perception.joints):  # each view with its own joints
+        assert q is not None
+        assert np.allclose(kinematics.forward(q) @ panda.T_EE_CAMERA, T, atol=1e-9)
+    assert perception.joint_sigmas == [s.calibration.joint_sigma]
     assert result.blackboard.calibration["ok"] is True
     assert result.stacked["static"] == 1
 

@@ -99,11 +99,11 @@ class CalibratingPerception(FakePerception):
         self.T_ee_camera = np.array(panda.T_EE_CAMERA)
         self.views = 0
 
-    def calibration_view(self, frame):
+    def calibration_view(self, frame, q=None):
         self.views += 1
         return frame
 
-    def calibrate(self, views, height_sigma):
+    def calibrate(self, views, height_sigma, extra=None, joint_sigma=0.0):
         raise ValueError("not asked for in these scenarios")
 
 

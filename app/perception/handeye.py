@@ -5,7 +5,9 @@ yaws and tilts); each view gives the TCP pose (forward kinematics of the measure
 the tags in the image. That is the classical AX = XB problem. OpenCV's `cv2.calibrateHandEye`
 (Park's method) gives a first estimate from each block's per-view pose; a joint fit then
 refines the mount (6 DoF), every block's resting pose (x, y, z, yaw; the face up as seen),
-the tags' apparent scale and each tag's placement on its face (offset and turn: tags are
+the encoder offsets of joints 2-6 (when the views carry their joints: each view's forward
+kinematics is then off by a different amount, which the mount alone would absorb), the tags'
+apparent scale and each tag's placement on its face (offset and turn: tags are
 printed and glued by hand, to about a millimetre) against all tag corners of all views, by
 Levenberg-Marquardt on the reprojection error, with each block's centre held near a known
 position by a prior: a static block rests on a platform of known height (its z), a placed
@@ -43,6 +45,10 @@ OUTLIER_PX = 2.0  # [px] a tag whose RMS corner error exceeds this ...
 OUTLIER_RATIO = 4.0  # [1] ... and this many times the median tag's is dropped
 MIN_VIEWS = 4  # [1] views of one block needed for calibrateHandEye
 HANDEYE_METHOD = cv2.CALIB_HAND_EYE_PARK  # measured: PARK and HORAUD best, ANDREFF raises
+# The joints whose encoder offsets the fit may estimate (0-based: joints 2-6). A joint-1 offset
+# turns every block about the base and a joint-7 offset turns the mount about the flange, so
+# neither can be told apart from the blocks' or the mount's own pose.
+FIT_JOINTS = (1, 2, 3, 4, 5)
 
 
 class CalibrationError(PerceptionError):
@@ -56,6 +62,7 @@ class View:
     T_base_ee: np.ndarray  # (4, 4) TCP pose at capture (FK of the measured joints)
     K: np.ndarray  # (3, 3) [px] intrinsics
     tags: tuple[tuple[int, np.ndarray], ...]  # (tag id, (4, 2) corners [px]) per tag
+    q: np.ndarray | None = None  # (7,) [rad] the measured joints T_base_ee came from, if known
 
 
 @dataclass(frozen=True)
@@ -81,6 +88,8 @@ class MountEstimate:
     blocks: dict[int, np.ndarray] = field(default_factory=dict)  # block -> fitted T_base_block
     tag_scale: float = 0.0  # [1] the tags' apparent size - 1, as fitted
     tag_offset_mm: float = 0.0  # [mm] largest fitted offset of a tag on its face
+    # [mrad] per joint, measured minus true angle as fitted (0 for the joints not fitted)
+    joint_offsets_mrad: tuple[float, ...] = (0.0,) * 7
 
     def as_dict(self) -> dict:
         """The report's form: translation [m], rotation as roll-pitch-yaw [deg], quality."""
@@ -89,7 +98,8 @@ class MountEstimate:
                 "residual_px": round(self.residual_px, 3), "views": self.views,
                 "tags": self.tags, "dropped": self.dropped, "initial": self.initial,
                 "std_mm": round(self.std_mm, 3), "tag_scale": round(self.tag_scale, 5),
-                "tag_offset_mm": round(self.tag_offset_mm, 2)}
+                "tag_offset_mm": round(self.tag_offset_mm, 2),
+                "joint_offsets_mrad": [round(float(v), 3) for v in self.joint_offsets_mrad]}
 
 
 # -- small rotation helpers ---------------------------------------------------------------
@@ -229,13 +239,16 @@ def handeye(views: list[View], blocks, tag_size: float, block_size: float,
 
 # -- the joint fit ------------------------------------------------------------------------
 class _Problem:
-    """Residuals of the mount, the blocks' resting poses, the tags' apparent scale and each
-    tag's placement on its face against every kept corner, and of the priors.
+    """Residuals of the mount, the blocks' resting poses, the joints' encoder offsets, the
+    tags' apparent scale and each tag's placement on its face against every kept corner, and
+    of the priors.
 
-    Parameters: the mount change (6), per block x, y, z, yaw (4 each), the apparent scale - 1
-    (1), per tag seen its offset on its face dx, dy [m] and turn [rad] (3 each)."""
+    Parameters: the mount change (6), per block x, y, z, yaw (4 each), per fitted joint its
+    true minus measured angle [rad] (one each, none without `fk`), the apparent scale - 1 (1),
+    per tag seen its offset on its face dx, dy [m] and turn [rad] (3 each)."""
 
-    def __init__(self, views, obs, priors, R0, T0, tag_size, block_size):
+    def __init__(self, views, obs, priors, R0, T0, tag_size, block_size, fk=None,
+                 joint_sigma=0.0):
         self.views = views
         self.obs = obs  # list of (view index, block index, face, (4, 2) corners)
         self.priors = priors  # list per block index: Prior or None
@@ -243,7 +256,14 @@ class _Problem:
         self.T0 = T0  # (4, 4) the mount the fit starts from
         self.model = tag_corners(tag_size)
         self.faces = [T_block_tag(f, block_size) for _, _, f, _ in obs]
-        self.scale_index = 6 + 4 * len(R0)
+        self.joint_index = 6 + 4 * len(R0)
+        self.fk = fk if fk is not None and joint_sigma > 0 else None
+        self.joints = FIT_JOINTS if self.fk is not None else ()
+        self.joint_sigma = joint_sigma
+        if self.fk is not None:  # each view's pose is fk(q + offsets), anchored to T_base_ee
+            self.fk_anchor = [v.T_base_ee @ np.linalg.inv(fk(v.q)) for v in views]
+        self._view_cache: tuple[tuple, list] | None = None
+        self.scale_index = self.joint_index + len(self.joints)
         self.tags = sorted({(b, f) for _, b, f, _ in obs})  # the (block index, face)s seen
         self.tag_of = [self.tags.index((b, f)) for _, b, f, _ in obs]
         self.size = self.scale_index + 1 + 3 * len(self.tags)
@@ -278,6 +298,26 @@ class _Problem:
         T = self.faces[k]
         return M @ T[:3, :3].T + T[:3, 3]
 
+    def view_poses(self, p) -> list[np.ndarray]:
+        """(4, 4) each view's TCP pose: its measured one, or with the fitted joint offsets."""
+        if not self.joints:
+            return [v.T_base_ee for v in self.views]
+        d = tuple(float(x) for x in p[self.joint_index: self.scale_index])
+        if self._view_cache is None or self._view_cache[0] != d:
+            out = []
+            for v, A in zip(self.views, self.fk_anchor):
+                q = np.array(v.q, float)
+                q[list(self.joints)] += d
+                out.append(A @ self.fk(q))
+            self._view_cache = (d, out)
+        return self._view_cache[1]
+
+    def joint_offsets(self, p) -> np.ndarray:
+        """(7,) [rad] measured minus true joint angle, as fitted (0 where not fitted)."""
+        out = np.zeros(7)
+        out[list(self.joints)] = -np.asarray(p[self.joint_index: self.scale_index])
+        return out
+
     def poses(self, p):
         B = len(self.R0)
         T_ee_cam = self.T0 @ _delta(p[:6])
@@ -293,7 +333,7 @@ class _Problem:
     def corner_residuals(self, p, only=None) -> list[np.ndarray]:
         """(4, 2) [px] residual per observation (of the observation indices `only`)."""
         T_ee_cam, blocks = self.poses(p)
-        T_cam_base = [np.linalg.inv(v.T_base_ee @ T_ee_cam) for v in self.views]
+        T_cam_base = [np.linalg.inv(T @ T_ee_cam) for T in self.view_poses(p)]
         out = []
         for k in range(len(self.obs)) if only is None else only:
             i, b, _, uv = self.obs[k]
@@ -311,6 +351,7 @@ class _Problem:
             for k in range(3):
                 if math.isfinite(prior.sigma[k]):
                     r.append(np.array([(xyz[k] - prior.xyz[k]) / prior.sigma[k]]))
+        r.append(np.asarray(p[self.joint_index: self.scale_index]) / max(self.joint_sigma, 1e-12))
         return np.concatenate(r)
 
 
@@ -372,15 +413,21 @@ def _lm(problem: _Problem, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def solve_mount(views: list[View], T_ee_camera_prior: np.ndarray, priors: dict[int, Prior],
-                tag_size: float = 0.03773, block_size: float = 0.05) -> MountEstimate:
+                tag_size: float = 0.03773, block_size: float = 0.05, fk=None,
+                joint_sigma: float = 0.0) -> MountEstimate:
     """The mount that best explains the views of the blocks in `priors` (other tags ignored).
 
     Starts from cv2.calibrateHandEye's estimate or the prior mount, whichever explains the
-    views better; raises CalibrationError with too few views or blocks.
+    views better; raises CalibrationError with too few views or blocks. With `fk` (measured
+    joints -> TCP pose) and `joint_sigma` > 0 [rad], and every view's joints known, the
+    encoder offsets of FIT_JOINTS are fitted too, each with a zero-mean prior of joint_sigma:
+    a view's kinematic error then does not land on the mount.
     """
     T_prior = np.asarray(T_ee_camera_prior, float)
     blocks = sorted(priors)
     used = [v for v in views if any(block_of(t)[0] in priors for t, _ in v.tags)]
+    if any(v.q is None for v in used):
+        fk = None  # a view without its joints: the kinematics are taken as measured
     if len(used) < MIN_VIEWS:
         raise CalibrationError(f"calibration needs {MIN_VIEWS} views showing a known block, "
                                f"got {len(used)}")
@@ -395,8 +442,9 @@ def solve_mount(views: list[View], T_ee_camera_prior: np.ndarray, priors: dict[i
         obs = [(i, keep.index(block_of(t)[0]), block_of(t)[1], np.asarray(c, float))
                for i, v in enumerate(used) for t, c in v.tags if block_of(t)[0] in init]
         R0 = np.array([snap_upright(init[b][:3, :3]) for b in keep])
-        prob = _Problem(used, obs, [priors[b] for b in keep], R0, T0, tag_size, block_size)
-        p = np.zeros(prob.size)  # mount, blocks, apparent scale - 1, tag placements
+        prob = _Problem(used, obs, [priors[b] for b in keep], R0, T0, tag_size, block_size, fk,
+                        joint_sigma)
+        p = np.zeros(prob.size)  # mount, blocks, joint offsets, apparent scale - 1, placements
         for k, b in enumerate(keep):
             T = init[b]
             M = T[:3, :3] @ R0[k].T  # rot_z(psi) by construction, up to the snap
@@ -431,7 +479,8 @@ def solve_mount(views: list[View], T_ee_camera_prior: np.ndarray, priors: dict[i
     return MountEstimate(T_ee_cam, rms, len({o[0] for o in prob.obs}), len(prob.obs), dropped,
                          label, std_mm, {b: block_poses[k] for k, b in enumerate(keep)},
                          float(p[prob.scale_index]),
-                         1000.0 * float(np.max(np.hypot(placement[:, 0], placement[:, 1]))))
+                         1000.0 * float(np.max(np.hypot(placement[:, 0], placement[:, 1]))),
+                         tuple(1000.0 * float(v) for v in prob.joint_offsets(p)))
 
 
 def _initial_blocks(views, T_ee_camera, blocks, tag_size, block_size) -> dict[int, np.ndarray]:

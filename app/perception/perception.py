@@ -29,7 +29,7 @@ from app.perception.regions import Regions
 from app.perception.turntable import TurntableTracker
 from app.robot import CameraFrame
 from app.tags import DYNAMIC_BLOCKS, block_name, block_of, team_static_blocks
-from motion import panda
+from motion import kinematics, panda
 from settings.model import ArenaSettings
 from states.blackboard import Detection
 
@@ -100,28 +100,32 @@ class Perception:
             return frame
         return dataclasses.replace(frame, T_base_camera=frame.T_base_camera @ self._correction)
 
-    def calibration_view(self, frame: CameraFrame) -> View | None:
-        """A frame as a calibration view (the TCP pose and the tags of this team's static
-        blocks), None when it shows none of them. Nothing is tracked."""
+    def calibration_view(self, frame: CameraFrame, q: np.ndarray | None = None) -> View | None:
+        """A frame as a calibration view (the TCP pose, the measured joints `q` it came from
+        when given, and the tags of this team's static blocks), None when it shows none of
+        them. Nothing is tracked."""
         own = set(team_static_blocks(self.team))
         tags = tuple((t, c) for t, c in self.detector.corners(frame.image)
                      if block_of(t)[0] in own)
         if not tags:
             return None
         T_base_ee = frame.T_base_camera @ np.linalg.inv(self.T_ee_camera_believed)
-        return View(T_base_ee, np.asarray(frame.K, float), tags)
+        return View(T_base_ee, np.asarray(frame.K, float), tags,
+                    None if q is None else np.asarray(q, float).copy())
 
     def calibrate(self, views: list[View], height_sigma: float,
-                  extra: dict[int, Prior] | None = None) -> MountEstimate:
+                  extra: dict[int, Prior] | None = None, joint_sigma: float = 0.0) -> MountEstimate:
         """Estimate the mount from the views (this team's static blocks rest on their platform:
-        centre height known within height_sigma [m]; `extra` adds known targets), use it from
-        now on and forget what was tracked under the old one. Raises CalibrationError."""
+        centre height known within height_sigma [m]; `extra` adds known targets; joint_sigma
+        [rad] > 0 fits the encoder offsets of joints 2-6 too, for views that carry their
+        joints), use it from now on and forget what was tracked under the old one. Raises
+        CalibrationError."""
         z = self.arena.platform_height + self.arena.block_size / 2
         priors = {b: Prior((math.nan, math.nan, z), (math.inf, math.inf, height_sigma))
                   for b in team_static_blocks(self.team)}
         priors.update(extra or {})
         est = solve_mount(views, self.T_ee_camera, priors, self.arena.tag_size,
-                          self.arena.block_size)
+                          self.arena.block_size, kinematics.forward, joint_sigma)
         self.calibration = est
         self.use_mount(est.T_ee_camera)
         self.reset()
