@@ -118,14 +118,12 @@ def _fits(c: Context, estimate_s: float, what: str) -> bool:
     return False
 
 
-def _best_effort(c: Context, what: str, act: Callable[[], object]) -> bool:
+def _best_effort(c: Context, what: str, act: Callable[[], object]) -> None:
     """Run a safety step; a failure is recorded, not raised (Recover must not fail)."""
     try:
         act()
-        return True
     except Exception as err:  # noqa: BLE001 - recorded and carried on: Recover's last resort
         _fail(c, f"{what} failed: {type(err).__name__}: {err}")
-        return False
 
 
 def _leave_tower(c: Context, T_goal: np.ndarray) -> bool:

@@ -558,3 +558,275 @@ def test_an_unplannable_intercept_is_recorded_and_the_block_watched_on(monkeypat
                           "(test)"), reasons
     assert result.failures[0]["state"] == "Dynamic_DynamicWait"
     assert result.stacked["dynamic"] == 1 and len(calls) > 1
+
+
+def _speed_context(omega: float, sigma: float):
+    from types import SimpleNamespace
+
+    perception = SimpleNamespace(turntable_speed=lambda: (omega, sigma))
+    return SimpleNamespace(skills=SimpleNamespace(perception=perception), settings=Settings())
+
+
+def test_a_stall_is_a_speed_surely_below_its_share_of_the_configured_one():
+    """The turntable counts as stalled only when its measured speed plus 3 sigma is below
+    STALL_RATIO of the configured speed: an uncertain slow reading, or one exactly at the
+    limit, is no stall; a sure one just under it is."""
+    from states.actions import STALL_RATIO, turntable_stalled
+
+    limit = STALL_RATIO * abs(Settings().arena.turntable_speed)
+    assert turntable_stalled(_speed_context(limit, 0.0)) == ""  # at the limit: not below it
+    assert "stalled" in turntable_stalled(_speed_context(0.5 * limit, 0.05 * limit))
+    # slow, but 3 sigma reach the limit: not sure enough (nor with the sigma subtracted)
+    assert turntable_stalled(_speed_context(0.5 * limit, 0.2 * limit)) == ""
+    # 3 sigma short of the limit, 4 sigma past it: stalled (the margin is 3 sigma, not 4)
+    assert "stalled" in turntable_stalled(_speed_context(0.5 * limit, 0.15 * limit))
+    assert turntable_stalled(_speed_context(-0.5 * limit, 0.05 * limit)) != ""  # either sense
+
+
+def _intercept_context(t_arrive: float, above_reachable: bool = True, sigma: float = 0.0,
+                       lead_s: float = 1.0):
+    """A context for `_earliest_intercept` / `_intercept`: one candidate block arriving at
+    t_arrive [s], moves of fixed durations (joint 1.5 s, line 0.5 s), the clock at 10 s."""
+    from types import SimpleNamespace
+
+    from states.strategy import DynamicPlan
+
+    q_now, q_pre, q_above = np.zeros(7), np.full(7, 0.1), np.full(7, 0.2)
+    calls = []
+
+    def ik(T, seed):
+        if not above_reachable:
+            raise kinematics.IKError("out of reach")
+        return q_above
+
+    def joint_duration(a, b):
+        calls.append(("joint", a, b))
+        return 1.5
+
+    def line_duration(a, T):
+        calls.append(("line", a, T))
+        return 0.5
+
+    g = SimpleNamespace(name="cube10_dynamic", t_arrive=t_arrive, T_pregrasp=np.eye(4),
+                        T_grasp=np.eye(4))
+    perception = SimpleNamespace(predict=lambda name, t: (np.eye(4), sigma))
+    skills = SimpleNamespace(time=lambda: 10.0, q=lambda: q_now, ik=ik, perception=perception,
+                             joint_duration=joint_duration, line_duration=line_duration)
+    strategy = SimpleNamespace(intercept=lambda bb, names, predict, t, q, ik_: (g, q_pre))
+    c = SimpleNamespace(skills=skills, strategy=strategy, bb=SimpleNamespace())
+    plan = DynamicPlan(np.eye(4), q_now, 1.0, 3, lead_s=lead_s, sigma_max=0.01)
+    return c, plan, g, calls, (q_now, q_pre, q_above)
+
+
+@pytest.mark.parametrize("above_reachable", [True, False])
+def test_an_intercept_is_taken_with_half_the_lead_to_spare_and_not_a_moment_less(
+        above_reachable):
+    """An intercept is accepted when the block arrives no earlier than now + the move to the
+    pre-grasp + the descent + DESCENT_SLACK_S + half the plan's lead, the move timed by way of
+    the pose above the pre-grasp (or straight to it where that pose is out of reach)."""
+    from states.actions import DESCENT_SLACK_S, _earliest_intercept
+
+    move_s = 1.5 + 0.5 if above_reachable else 1.5
+    need = 10.0 + move_s + 0.5 + DESCENT_SLACK_S + 1.0 / 2
+    c, plan, g, calls, (q_now, q_pre, q_above) = _intercept_context(need, above_reachable)
+    found = _earliest_intercept(c, plan, ["cube10_dynamic"])
+    assert found is not None and found[0] is g and found[1] is q_pre
+    assert found[2] is (q_above if above_reachable else None)
+    joint = [(a, b) for kind, a, b in calls if kind == "joint"]
+    assert joint and all(a is q_now and b is (q_above if above_reachable else q_pre)
+                         for a, b in joint)
+
+    c, plan, *_ = _intercept_context(need - 0.01, above_reachable)
+    assert _earliest_intercept(c, plan, ["cube10_dynamic"]) is None
+
+
+def test_an_intercept_is_reached_for_with_its_prediction_as_sure_as_the_limit():
+    """A block predicted exactly to the plan's sigma_max is reached for; one predicted less
+    surely, or not at all, is not, and with no other candidate there is no intercept."""
+    from states.actions import _intercept
+
+    for sigma, reached in ((0.01, True), (0.0100001, False)):
+        c, plan, g, *_ = _intercept_context(100.0, sigma=sigma)
+        names = ["cube10_dynamic"]
+        found = _intercept(c, plan, names)
+        assert (found is not None) is reached
+        assert names == ["cube10_dynamic"], "the caller's list is not changed"
+
+    c, plan, *_ = _intercept_context(100.0)
+
+    def lost(name, t):
+        raise KeyError(name)  # the tracker lost the block: no prediction at all
+
+    c.skills.perception.predict = lost
+    assert _intercept(c, plan, ["cube10_dynamic"]) is None
+
+
+def _recover_context(t: float, holding: bool, kind: str = "static", open_fails: bool = False,
+                     held_recoveries: int = 0):
+    """A context for Recover at backend time t [s] (match end 240 s), its strategy's
+    overtime 20 s and cycle margin 3 s; no cycle (the block in hand is the phase's kind)."""
+    from types import SimpleNamespace
+
+    failures = []
+
+    def open_(deadline):
+        if open_fails:
+            raise RuntimeError("gripper fault")
+
+    skills = SimpleNamespace(time=lambda: t, holding=lambda: holding, q=lambda: np.zeros(7),
+                             lift=lambda h, deadline: None, open=open_,
+                             move_joints=lambda q, deadline, what: None)
+    bb = SimpleNamespace(recoveries=0, holding="cube4_static" if holding else None,
+                         match_end=240.0, stop_reason="", rescan=False, now=0.0,
+                         carried_off=set(), fail=lambda state, reason: failures.append(reason))
+    strategy = SimpleNamespace(overtime_s=20.0, cycle_margin_s=3.0, max_recoveries=6,
+                               safe_pose=lambda: np.zeros(7))
+    c = SimpleNamespace(bb=bb, strategy=strategy, skills=skills, cycle=None, placed=None,
+                        held_recoveries=held_recoveries, leave_level=True,
+                        phase="Dynamic" if kind == "dynamic" else "Static", deadline=t + 5.0,
+                        model=SimpleNamespace(state="Recover"), settings=Settings())
+    return c, failures
+
+
+@pytest.mark.parametrize("kind", ["static", "dynamic"])
+def test_recover_places_a_held_block_in_overtime_until_its_last_cycle(kind):
+    """After the match end a block in hand is still placed while a cycle fits in the
+    overtime (before match end + overtime - cycle margin: 257 s); from then on it is set
+    down where it is and the match stops. Recover leaves no level move pending."""
+    from states.actions import recover
+
+    c, failures = _recover_context(250.0, holding=True, kind=kind)
+    assert recover(c) == f"place{kind}" and not failures
+    assert not c.leave_level
+
+    c, failures = _recover_context(240.0 + 20.0 - 3.0, holding=True, kind=kind)
+    assert recover(c) == "stop"
+    assert failures == ["set cube4_static down where it was (could not place it)"]
+    assert c.bb.holding is None and c.bb.stop_reason == "match time is up"
+
+
+def test_recover_records_a_failed_opening_and_goes_on():
+    """An empty hand is opened; when the gripper fails, the failure names the step and the
+    error, and Recover still rescans. A block in hand past the held-recovery cap with no
+    cycle (nothing known of the place) is set down without counting it carried off. At the
+    match end itself the time is up."""
+    from states.actions import MAX_HELD_RECOVERIES, recover
+
+    c, failures = _recover_context(100.0, holding=False, open_fails=True)
+    assert recover(c) == "rescan"
+    assert failures == ["opening failed: RuntimeError: gripper fault"]
+    assert c.bb.rescan is True
+
+    c, failures = _recover_context(100.0, holding=True, held_recoveries=MAX_HELD_RECOVERIES)
+    assert recover(c) == "rescan"
+    assert failures == ["set cube4_static down where it was (could not place it)"]
+    assert c.bb.holding is None and c.bb.carried_off == set()
+
+    c, failures = _recover_context(240.0, holding=False)  # at the match end itself: time up
+    assert recover(c) == "stop" and c.bb.stop_reason == "match time is up" and not failures
+
+
+def _watch_context(ik_fails: bool = False, plan=True, attempts_made: int = 0):
+    """A context for DynamicWait up to its first look: the strategy's plan allows 3 attempts
+    and, at the first look, turns to the static blocks (but not when the phase ends)."""
+    from types import SimpleNamespace
+
+    from states.strategy import DynamicPlan
+
+    moves = []
+
+    def ik(T, seed):
+        if ik_fails:
+            raise kinematics.IKError("out of reach")
+        return np.zeros(7)
+
+    skills = SimpleNamespace(ik=ik, time=lambda: 50.0, open=lambda deadline: None,
+                             move_joints=lambda q, deadline, what: moves.append((what, deadline)),
+                             watch=lambda frames, interval, deadline: {})
+    p = DynamicPlan(np.eye(4), np.zeros(7), 1.0, 3) if plan else None
+    # no turn when the phase ends (idle for ever: `_end_dynamic` then stops), one at a look
+    strategy = SimpleNamespace(should_stop=lambda bb: "", dynamic=lambda bb: p,
+                               turn_static=lambda bb, idle_s: "" if idle_s == math.inf
+                               else "the turntable is empty")
+    bb = SimpleNamespace(stop_reason="", static_turn="", dynamic_attempts=attempts_made,
+                         attempts={"cube10_dynamic": 1, "cube4_static": 2},
+                         turntable_seen_t=None, tower_blocks=[], now=0.0, match_end=240.0)
+    return SimpleNamespace(bb=bb, strategy=strategy, skills=skills, leave_level=True,
+                           deadline=90.0), moves
+
+
+def test_dynamic_wait_ends_the_phase_for_a_reason_when_it_cannot_watch():
+    """Without a plan from the strategy, or with its watching pose out of reach, DynamicWait
+    ends the dynamic phase and says why; it leaves no level move pending either way."""
+    from states.actions import dynamic_wait
+
+    c, moves = _watch_context(plan=False)
+    assert dynamic_wait(c) == "stop"
+    assert c.bb.stop_reason == "the strategy ends the dynamic phase" and not c.leave_level
+    c, moves = _watch_context(ik_fails=True)
+    assert dynamic_wait(c) == "stop" and not moves and not c.leave_level
+    assert c.bb.stop_reason == "turntable watching pose unreachable: IKError: out of reach"
+
+
+@pytest.mark.parametrize("attempts_made, reset", [(2, False), (3, True)])
+def test_dynamic_wait_forgets_the_turntable_attempts_once_the_plan_allows_no_more(
+        attempts_made, reset):
+    """With as many turntable closes made as the plan's attempts, every turntable block may
+    be tried again (the count and the dynamic blocks' attempts are cleared, the static ones
+    kept); below that nothing is forgotten. The move to the watching pose keeps the
+    deadline."""
+    from states.actions import dynamic_wait
+
+    c, moves = _watch_context(attempts_made=attempts_made)
+    assert dynamic_wait(c) == "cleared" and c.bb.static_turn == "the turntable is empty"
+    assert moves == [("to the turntable watching pose", 90.0)]
+    if reset:
+        assert c.bb.dynamic_attempts == 0 and c.bb.attempts == {"cube4_static": 2}
+    else:
+        assert c.bb.dynamic_attempts == attempts_made and "cube10_dynamic" in c.bb.attempts
+
+
+def test_a_line_goes_to_the_first_plannable_pose_within_the_deadline():
+    """`_line_to_first` moves in a straight line to the first pose that can be planned (with
+    the cycle's deadline and its label) and says so; when none can, nothing moves."""
+    from types import SimpleNamespace
+
+    from states.actions import _line_to_first
+
+    moves = []
+
+    def move_line(T, deadline, what):
+        if T[2, 3] > 1.0:
+            raise TrajectoryError("unreachable")
+        moves.append((T[2, 3], deadline, what))
+
+    high, low = np.eye(4), np.eye(4)
+    high[2, 3], low[2, 3] = 2.0, 0.5
+    c = SimpleNamespace(skills=SimpleNamespace(move_line=move_line), deadline=33.0)
+    assert _line_to_first(c, [high, low], "up") is True
+    assert moves == [(0.5, 33.0, "up")]
+    assert _line_to_first(c, [high], "up") is False and len(moves) == 1
+
+
+@pytest.mark.parametrize("above", [True, False])
+def test_the_moves_to_a_turntable_pre_grasp_are_labelled_and_keep_the_deadline(above):
+    """By way of the pose above: a joint move there ("above the pre-grasp") and a line down
+    ("to the pre-grasp"); without it, one joint move ("to the pre-grasp"). Each keeps the
+    cycle's deadline, and the label names the move in a failure."""
+    from types import SimpleNamespace
+
+    from states.actions import _to_pregrasp
+
+    moves = []
+    q_pre, q_above = np.full(7, 0.1), np.full(7, 0.2)
+    skills = SimpleNamespace(
+        move_joints=lambda q, deadline, what: moves.append(("joints", q, deadline, what)),
+        move_line=lambda T, deadline, what: moves.append(("line", T, deadline, what)))
+    g = SimpleNamespace(T_pregrasp=np.eye(4))
+    _to_pregrasp(SimpleNamespace(skills=skills, deadline=70.0), g, q_pre,
+                 q_above if above else None)
+    if above:
+        assert moves == [("joints", q_above, 70.0, "above the pre-grasp"),
+                         ("line", g.T_pregrasp, 70.0, "to the pre-grasp")]
+    else:
+        assert moves == [("joints", q_pre, 70.0, "to the pre-grasp")]
