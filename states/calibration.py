@@ -77,8 +77,8 @@ def reachable_views(poses, ik, q_start: np.ndarray) -> list[np.ndarray]:
 
 def take_views(skills, qs, deadline: float, settle_s: float = SETTLE_S) -> list:
     """Move to each configuration, hold still, and hand the frame and the measured joints to
-    perception's `calibration_view`; returns the views (frames with no known tag are skipped). A move that
-    cannot be planned is skipped; the deadline [s] is never passed."""
+    perception's `calibration_view`; returns the views (frames with no known tag are
+    skipped). A move that cannot be planned is skipped; the deadline [s] is never passed."""
     views = []
     for q in qs:
         if skills.time() >= deadline:

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -466,8 +467,6 @@ def test_rise_heights_step_down_from_the_top_while_above_the_start():
 def test_over_the_tower_is_within_a_block_of_its_column_in_both_axes(dx, dy, over):
     """Recover counts a dynamic block it sets down as carried off only with the TCP within a
     block's length of the tower column, measured in x and y together."""
-    from types import SimpleNamespace
-
     from states.actions import _over_tower
 
     q = np.asarray(panda.Q_NEUTRAL, dtype=float)
@@ -513,8 +512,6 @@ def test_the_dynamic_phase_ends_in_the_static_blocks_or_the_match(turn):
     """The dynamic phase ends, for a reason: where the strategy turns to the static blocks
     (it played the turntable first), 'cleared', with no stop reason and the turn's reason
     recorded; else 'stop', with the reason."""
-    from types import SimpleNamespace
-
     from states.actions import _end_dynamic
 
     asked = []
@@ -561,8 +558,6 @@ def test_an_unplannable_intercept_is_recorded_and_the_block_watched_on(monkeypat
 
 
 def _speed_context(omega: float, sigma: float):
-    from types import SimpleNamespace
-
     perception = SimpleNamespace(turntable_speed=lambda: (omega, sigma))
     return SimpleNamespace(skills=SimpleNamespace(perception=perception), settings=Settings())
 
@@ -587,8 +582,6 @@ def _intercept_context(t_arrive: float, above_reachable: bool = True, sigma: flo
                        lead_s: float = 1.0):
     """A context for `_earliest_intercept` / `_intercept`: one candidate block arriving at
     t_arrive [s], moves of fixed durations (joint 1.5 s, line 0.5 s), the clock at 10 s."""
-    from types import SimpleNamespace
-
     from states.strategy import DynamicPlan
 
     q_now, q_pre, q_above = np.zeros(7), np.full(7, 0.1), np.full(7, 0.2)
@@ -665,8 +658,6 @@ def _recover_context(t: float, holding: bool, kind: str = "static", open_fails: 
                      held_recoveries: int = 0):
     """A context for Recover at backend time t [s] (match end 240 s), its strategy's
     overtime 20 s and cycle margin 3 s; no cycle (the block in hand is the phase's kind)."""
-    from types import SimpleNamespace
-
     failures = []
 
     def open_(deadline):
@@ -729,8 +720,6 @@ def test_recover_records_a_failed_opening_and_goes_on():
 def _watch_context(ik_fails: bool = False, plan=True, attempts_made: int = 0):
     """A context for DynamicWait up to its first look: the strategy's plan allows 3 attempts
     and, at the first look, turns to the static blocks (but not when the phase ends)."""
-    from types import SimpleNamespace
-
     from states.strategy import DynamicPlan
 
     moves = []
@@ -789,8 +778,6 @@ def test_dynamic_wait_forgets_the_turntable_attempts_once_the_plan_allows_no_mor
 def test_a_line_goes_to_the_first_plannable_pose_within_the_deadline():
     """`_line_to_first` moves in a straight line to the first pose that can be planned (with
     the cycle's deadline and its label) and says so; when none can, nothing moves."""
-    from types import SimpleNamespace
-
     from states.actions import _line_to_first
 
     moves = []
@@ -813,8 +800,6 @@ def test_the_moves_to_a_turntable_pre_grasp_are_labelled_and_keep_the_deadline(a
     """By way of the pose above: a joint move there ("above the pre-grasp") and a line down
     ("to the pre-grasp"); without it, one joint move ("to the pre-grasp"). Each keeps the
     cycle's deadline, and the label names the move in a failure."""
-    from types import SimpleNamespace
-
     from states.actions import _to_pregrasp
 
     moves = []
