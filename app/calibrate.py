@@ -10,8 +10,6 @@ against the true mount, computed here from the simulator, never by the controlle
 
 from __future__ import annotations
 
-import os
-from pathlib import Path
 from typing import Any
 
 from app.perception.handeye import correction_of, mount_error, rpy_deg
@@ -103,9 +101,3 @@ def settings_toml(result: dict[str, Any], settings: Settings) -> str:
         f"translation = {fmt(result['translation'])}  # [m] TCP x, y, z\n"
         f"rotation_deg = {fmt(result['rotation_deg'])}  # [deg] about TCP x, y, z\n"
     )
-
-
-def write_text_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)

@@ -10,14 +10,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, NoReturn, get_args
+from typing import NoReturn, get_args
 
-from app.files import write_text_atomically
+from app.files import replace_atomically, write_json_atomic, write_text_atomically
 from settings import Settings, SettingsError, json_schema, load_settings, to_json, to_toml
 from settings.opponent import opponent_settings
 from settings.realism import PROFILES as REALISM_PROFILES
@@ -201,12 +200,10 @@ def run_diagram(fmt: str, out: Path | None) -> int:
         else:
             sys.stdout.write(data if data.endswith("\n") else data + "\n")
         return 0
-    tmp = out.with_name(f".{out.name}.tmp")
     if isinstance(data, bytes):
-        tmp.write_bytes(data)
+        replace_atomically(out, lambda tmp: Path(tmp).write_bytes(data))
     else:
-        tmp.write_text(data, encoding="utf-8")
-    os.replace(tmp, out)
+        write_text_atomically(out, data)
     return 0
 
 
@@ -265,7 +262,7 @@ def run_calibrate(settings: Settings, out: Path | None) -> int:
             text = calibrate.settings_toml(result, settings)
         except ValueError as exc:
             return _fail(f"calibration out of the settings' range, {out} not written: {exc}")
-        calibrate.write_text_atomic(out, text)
+        write_text_atomically(out, text)
     return 0
 
 
@@ -284,31 +281,6 @@ def run_tournament(settings: Settings, strategies: list[str], seeds: range, work
 # --- output files ---------------------------------------------------------------------------
 
 
-def write_json_atomic(path: Path | str, obj: Any) -> None:
-    """Write `obj` as strict JSON to `path` all at once: a temp file in the same folder, then
-    os.replace. numpy scalars and arrays, tuples, Paths and pydantic models are converted;
-    non-finite floats become null. Readers never see a half-written file."""
-    path = Path(path)
-    text = json.dumps(_jsonable(obj), indent=2, allow_nan=False) + "\n"
-    write_text_atomically(path, text)
-
-
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if obj is None or isinstance(obj, (str, int, bool)):
-        return obj
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, Path):
-        return str(obj)
-    if hasattr(obj, "model_dump"):
-        return _jsonable(obj.model_dump(mode="json"))
-    if hasattr(obj, "tolist"):  # numpy arrays and scalars
-        return _jsonable(obj.tolist())
-    raise TypeError(f"cannot write {type(obj).__name__} as JSON")
 
 
 def _reports_folder(value: str) -> Path:

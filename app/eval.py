@@ -17,6 +17,7 @@ import traceback
 from pathlib import Path
 from typing import Any, Callable, TextIO
 
+from app.files import write_json_atomic
 from settings.model import Settings
 
 # A run gives up on its outstanding matches when none finished for this long [s] of wall time:
@@ -97,8 +98,6 @@ def _play_one(settings_json: str, seed: int, reports: str | None = None) -> dict
     try:
         report = play(settings)
         if reports is not None:
-            from app.cli import write_json_atomic
-
             write_json_atomic(Path(reports) / report_name(settings.team, seed), report)
         return summarize(report)
     except Exception as exc:  # recorded, not re-raised: one crash must not stop the others

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import json
+import math
 import os
 import tempfile
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable
 
 
 def replace_atomically(path: Path | str, write: Callable[[str], None], suffix: str = ".tmp") -> None:
@@ -36,3 +38,29 @@ def write_text_atomically(path: Path | str, text: str) -> None:
             os.fsync(f.fileno())
 
     replace_atomically(path, write)
+
+
+def write_json_atomic(path: Path | str, obj: Any) -> None:
+    """Write `obj` as strict JSON to `path` all at once: a temp file in the same folder, then
+    os.replace. numpy scalars and arrays, tuples, Paths and pydantic models are converted;
+    non-finite floats become null. Readers never see a half-written file."""
+    text = json.dumps(_jsonable(obj), indent=2, allow_nan=False) + "\n"
+    write_text_atomically(path, text)
+
+
+def _jsonable(obj: Any) -> Any:
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if obj is None or isinstance(obj, (str, int, bool)):
+        return obj
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, Path):
+        return str(obj)
+    if hasattr(obj, "model_dump"):
+        return _jsonable(obj.model_dump(mode="json"))
+    if hasattr(obj, "tolist"):  # numpy arrays and scalars
+        return _jsonable(obj.tolist())
+    raise TypeError(f"cannot write {type(obj).__name__} as JSON")
