@@ -214,6 +214,19 @@ def test_monitor_counts_arm_contact_and_refuses_limits(world):
     report = robot.safety_report()
     assert report["counts"]["contact"] > before, report
     assert any("link 9 touches cube14_dynamic" in e["detail"] for e in report["events"]), report
+    # a breach's detail says where the block sits against the hand: centre in the TCP frame,
+    # tilt from upright, finger width (the TCP from our FK, in the world through the layout)
+    T_world_tcp = layout.T_world_base(world.arena, robot.team) @ kinematics.forward(
+        robot.joint_state().q)
+    tilt = np.eye(4)
+    tilt[:3, :3] = cv2.Rodrigues(np.array([math.radians(12.0), 0.0, 0.0]))[0]
+    T_block = T_world_tcp.copy()
+    T_block[:3, 3] = T_world_tcp[:3, 3] + T_world_tcp[:3, :3] @ (0.004, -0.007, 0.021)
+    T_block[:3, :3] = tilt[:3, :3]  # world-upright but for 12 deg about world x
+    world.place_block("cube11_dynamic", T_block)
+    where = robot.monitor.block_in_hand(world.blocks["cube11_dynamic"].body)
+    assert where.startswith("centre at TCP (4, -7, 21) mm, tilted 12 deg, fingers "), where
+    assert f"fingers {1000 * sum(robot.gripper_state().positions):.0f} mm" in where, where
     # a block in hand carried into a block on the turntable knocks it off: a contact; the same
     # touch off the turntable (on the tower, say) is not (the contact query is scripted here,
     # the poses are the world's)

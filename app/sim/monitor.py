@@ -22,7 +22,7 @@ import numpy as np
 import pybullet as pb
 
 from app.sim import layout
-from app.sim.world import FINGER_JOINTS, SimWorld, pose_matrix
+from app.sim.world import FINGER_JOINTS, HAND_LINK, SimWorld, pose_matrix
 from motion import panda
 
 FLOOR_LINKS = (3, 4, 5, 6, 8, 9, 10)  # PyBullet links: panda_link4-7, hand, fingers
@@ -177,6 +177,19 @@ class SafetyMonitor:
         states = self._joint_states(self.body, FINGER_JOINTS)
         return states[0][0] + states[1][0] >= BUMP_WIDTH
 
+    def block_in_hand(self, block: int) -> str:
+        """Where a block is against the hand, for a breach's detail: its centre in the TCP
+        frame [mm], its tilt [deg] (of the block axis nearest world z) and the finger width."""
+        st = self.world.p.getLinkState(self.body, HAND_LINK, computeForwardKinematics=True)
+        T_tcp = pose_matrix(st[4], st[5])
+        T_tcp[:3, 3] += T_tcp[:3, 2] * panda.TCP_D
+        T = pose_matrix(*self._base_pose(block))
+        x, y, z = 1000 * (T[:3, 3] - T_tcp[:3, 3]) @ T_tcp[:3, :3]
+        tilt = math.degrees(math.acos(min(1.0, float(np.abs(T[2, :3]).max()))))
+        width = sum(s[0] for s in self._joint_states(self.body, FINGER_JOINTS))
+        return (f"centre at TCP ({x:.0f}, {y:.0f}, {z:.0f}) mm, tilted {tilt:.0f} deg, "
+                f"fingers {1000 * width:.0f} mm")
+
     def lowest_point(self, link: int) -> float:
         """[m] world z of the link's lowest collision-mesh vertex."""
         com = self.world.p.getLinkState(self.body, link, computeForwardKinematics=True)
@@ -202,7 +215,8 @@ class SafetyMonitor:
             if key not in self._active and kind != THEIRS:
                 what = self.world.names.get(other, other)
                 who = link if link == HELD else f"link {link}"
-                self._breach(t, kind, f"{who} touches {what}")
+                where = f" ({self.block_in_hand(other)})" if other in self._block_bodies else ""
+                self._breach(t, kind, f"{who} touches {what}{where}")
         self._active = active
         return [(link, other) for link, other, kind in contacts if kind != THEIRS]
 
