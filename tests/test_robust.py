@@ -815,3 +815,106 @@ def test_the_moves_to_a_turntable_pre_grasp_are_labelled_and_keep_the_deadline(a
                          ("line", g.T_pregrasp, 70.0, "to the pre-grasp")]
     else:
         assert moves == [("joints", q_pre, 70.0, "to the pre-grasp")]
+
+
+def _watching_context(t0: float, deadline: float, match_end: float = 240.0,
+                      seen_t: float | None = None):
+    """A context for DynamicWait's watching loop: no block ever comes (every look sees
+    nothing), the clock starts at t0 [s] and moves only by the waits; looks of 2 frames 0.25 s
+    apart, 1 s between them, lazy (1 frame every 4 s) once idle 10 s."""
+    from states.strategy import DynamicPlan
+
+    clock, watches, waits = [t0], [], []
+
+    def wait(s, deadline_):
+        waits.append(s)
+        clock[0] += s
+
+    skills = SimpleNamespace(ik=lambda T, seed: np.zeros(7), time=lambda: clock[0],
+                             open=lambda deadline_: None, perception=SimpleNamespace(),
+                             move_joints=lambda q, deadline_, what: None, wait=wait,
+                             watch=lambda frames, interval, deadline_: watches.append(
+                                 (frames, interval)) or {})
+    p = DynamicPlan(np.eye(4), np.zeros(7), 1.0, 3, look_frames=2, look_interval_s=0.25,
+                    idle_after_s=10.0, idle_wait_s=4.0)
+    strategy = SimpleNamespace(should_stop=lambda bb: "", dynamic=lambda bb: p,
+                               turn_static=lambda bb, idle_s: "")
+    bb = SimpleNamespace(stop_reason="", static_turn="", dynamic_attempts=0, attempts={},
+                         turntable_seen_t=seen_t, tower_blocks=[], now=0.0,
+                         match_end=match_end)
+    c = SimpleNamespace(bb=bb, strategy=strategy, skills=skills, leave_level=True,
+                        deadline=deadline, settings=Settings())
+    return c, watches, waits
+
+
+@pytest.mark.parametrize("deadline, match_end, waits_made", [
+    (51.5, 240.0, []),  # the next look (now + wait + its frames: 51.5 s) would end at it
+    (90.0, 51.5, []),  # the match end binds as the deadline does
+    (51.6, 240.0, [1.0]),  # it fits once: one wait, then the next would not
+])
+def test_dynamic_wait_watches_on_only_while_the_next_look_ends_before_the_deadline(
+        deadline, match_end, waits_made):
+    """With nothing in reach, DynamicWait waits for the next look only when that look (the
+    wait plus its frames) ends before the cycle's deadline and the match end; a look that
+    would end exactly at either is not started, and the phase ends saying why."""
+    from states.actions import dynamic_wait
+
+    c, watches, waits = _watching_context(50.0, deadline, match_end)
+    assert dynamic_wait(c) == "stop"
+    assert c.bb.stop_reason == "no dynamic block comes within reach"
+    assert waits == waits_made and watches == [(2, 0.25)] * (len(waits_made) + 1)
+
+
+def test_dynamic_wait_watches_lazily_from_exactly_the_idle_time():
+    """A turntable with no block in view for exactly `idle_after_s` is idle: the next looks
+    are single frames `idle_wait_s` apart (the time left then fits two of them)."""
+    from states.actions import dynamic_wait
+
+    c, watches, waits = _watching_context(50.0, 60.0, seen_t=40.0)
+    assert dynamic_wait(c) == "stop"
+    assert waits == [4.0, 4.0] and watches == [(2, 0.25), (1, 0.25), (1, 0.25)]
+
+
+def test_a_dynamic_cycle_is_timed_by_way_of_the_pose_above_and_through_the_dynamic_place(
+        monkeypatch):
+    """The estimate a dynamic cycle must fit in the match runs from the measured joints by
+    way of the pose above the pre-grasp, down to the grasp, up to the lift and through the
+    dynamic place (pre-place, place, back up), with three gripper actions, and waits for the
+    block's arrival."""
+    from states import actions
+    from states.strategy import PlacePlan
+
+    c, watches, waits = _watching_context(50.0, 90.0)
+    q = {k: np.full(7, v) for k, v in (("now", 0.0), ("above", 0.4), ("pre", 0.1),
+                                        ("grasp", 0.15), ("lift", 0.05), ("preplace", 0.6),
+                                        ("place", 0.7))}
+    g = SimpleNamespace(name="cube10_dynamic", t_arrive=53.0, T_grasp=np.eye(4) * 2,
+                        T_lift=np.eye(4) * 3, T_pregrasp=np.eye(4))
+    monkeypatch.setattr(actions, "_intercept", lambda c_, plan, names: (g, q["pre"], q["above"]))
+    place = PlacePlan((0.5, 0.1), np.eye(4) * 4, np.eye(4) * 5, np.eye(4) * 6, np.zeros(7))
+    kinds = []
+    c.strategy.place = lambda bb, kind: kinds.append(kind) or place
+    by_pose = {2.0: q["grasp"], 3.0: q["lift"], 4.0: q["preplace"], 5.0: q["place"]}
+    sk = c.skills
+    sk.ik = lambda T, seed: by_pose.get(float(T[0, 0]), np.zeros(7))
+    sk.q = lambda: q["now"]
+    sk.joint_duration = lambda a, b: float(np.abs(b - a).max())  # [s] 1 rad/s
+    sk.line_duration = lambda a, T: 0.5
+    sk.gripper_duration = lambda: 0.8
+    sk.move_line = lambda T, deadline_, what: None
+    sk.wait_until = lambda t, deadline_: None
+    c.strategy.cycle_margin, c.strategy.cycle_margin_s = 1.25, 3.0
+    assert actions.dynamic_wait(c) == "ok" and kinds == ["dynamic"]
+    moves = 0.4 + 0.3 + 0.05 + 0.1 + 0.55 + 0.1 + 0.1  # above, pre, grasp, lift, pre, place, pre
+    expected = 1.25 * (moves + 3 * 0.8 + (53.0 - 50.0)) + 3.0
+    assert c.bb.cycle_estimate_s == pytest.approx(expected)
+    assert c.cycle.estimate_s == pytest.approx(expected) and c.bb.target == "cube10_dynamic"
+
+
+def test_recover_forgets_the_cycle():
+    """After Recover (an empty hand), no cycle is left for the next state to take up."""
+    from states.actions import recover
+
+    c, failures = _recover_context(100.0, holding=False)
+    c.cycle = SimpleNamespace(place=None, grasp=SimpleNamespace(name="cube4_static"))
+    assert recover(c) == "rescan" and c.cycle is None and not failures
