@@ -875,40 +875,70 @@ def test_dynamic_wait_watches_lazily_from_exactly_the_idle_time():
     assert waits == [4.0, 4.0] and watches == [(2, 0.25), (1, 0.25), (1, 0.25)]
 
 
-def test_a_dynamic_cycle_is_timed_by_way_of_the_pose_above_and_through_the_dynamic_place(
-        monkeypatch):
-    """The estimate a dynamic cycle must fit in the match runs from the measured joints by
-    way of the pose above the pre-grasp, down to the grasp, up to the lift and through the
-    dynamic place (pre-place, place, back up), with three gripper actions, and waits for the
-    block's arrival."""
+def _cycle_context(monkeypatch, ik_fails_at: float | None = None):
+    """DynamicWait with an intercept found at once (block arriving at 53 s, the clock at
+    50 s): joints per pose (told apart by T[0, 0]) in different directions, joint moves at
+    1 rad/s of their distance, lines 0.5 s, gripper actions 0.8 s; the strategy's places
+    recorded by kind."""
     from states import actions
     from states.strategy import PlacePlan
 
     c, watches, waits = _watching_context(50.0, 90.0)
-    q = {k: np.full(7, v) for k, v in (("now", 0.0), ("above", 0.4), ("pre", 0.1),
-                                        ("grasp", 0.15), ("lift", 0.05), ("preplace", 0.6),
-                                        ("place", 0.7))}
+    rng = np.random.default_rng(7)
+    q = {k: rng.uniform(-1.0, 1.0, 7) for k in
+         ("now", "above", "pre", "grasp", "lift", "preplace", "place")}
     g = SimpleNamespace(name="cube10_dynamic", t_arrive=53.0, T_grasp=np.eye(4) * 2,
                         T_lift=np.eye(4) * 3, T_pregrasp=np.eye(4))
     monkeypatch.setattr(actions, "_intercept", lambda c_, plan, names: (g, q["pre"], q["above"]))
     place = PlacePlan((0.5, 0.1), np.eye(4) * 4, np.eye(4) * 5, np.eye(4) * 6, np.zeros(7))
     kinds = []
     c.strategy.place = lambda bb, kind: kinds.append(kind) or place
-    by_pose = {2.0: q["grasp"], 3.0: q["lift"], 4.0: q["preplace"], 5.0: q["place"]}
+    by_pose = {1.0: "now", 2.0: "grasp", 3.0: "lift", 4.0: "preplace", 5.0: "place"}  # 1: hover
+
+    def ik(T, seed):
+        if float(T[0, 0]) == ik_fails_at:
+            raise kinematics.IKError("out of reach")
+        return q[by_pose[float(T[0, 0])]]
+
     sk = c.skills
-    sk.ik = lambda T, seed: by_pose.get(float(T[0, 0]), np.zeros(7))
-    sk.q = lambda: q["now"]
-    sk.joint_duration = lambda a, b: float(np.abs(b - a).max())  # [s] 1 rad/s
+    sk.ik, sk.q = ik, lambda: q["now"]
+    sk.joint_duration = lambda a, b: float(np.linalg.norm(b - a))
     sk.line_duration = lambda a, T: 0.5
     sk.gripper_duration = lambda: 0.8
     sk.move_line = lambda T, deadline_, what: None
     sk.wait_until = lambda t, deadline_: None
     c.strategy.cycle_margin, c.strategy.cycle_margin_s = 1.25, 3.0
-    assert actions.dynamic_wait(c) == "ok" and kinds == ["dynamic"]
-    moves = 0.4 + 0.3 + 0.05 + 0.1 + 0.55 + 0.1 + 0.1  # above, pre, grasp, lift, pre, place, pre
+    return c, q, kinds
+
+
+def test_a_dynamic_cycle_is_timed_by_way_of_the_pose_above_and_through_the_dynamic_place(
+        monkeypatch):
+    """The estimate a dynamic cycle must fit in the match runs from the measured joints by
+    way of the pose above the pre-grasp, down to the grasp, up to the lift and through the
+    dynamic place (pre-place, place, back up), with three gripper actions, and waits for the
+    block's arrival."""
+    from states.actions import dynamic_wait
+
+    c, q, kinds = _cycle_context(monkeypatch)
+    assert dynamic_wait(c) == "ok" and kinds == ["dynamic"]
+    path = [q[k] for k in ("now", "above", "pre", "grasp", "lift", "preplace", "place",
+                           "preplace")]
+    moves = sum(float(np.linalg.norm(b - a)) for a, b in zip(path[:-1], path[1:]))
     expected = 1.25 * (moves + 3 * 0.8 + (53.0 - 50.0)) + 3.0
     assert c.bb.cycle_estimate_s == pytest.approx(expected)
     assert c.cycle.estimate_s == pytest.approx(expected) and c.bb.target == "cube10_dynamic"
+
+
+@pytest.mark.parametrize("pose", [2.0, 3.0])  # the grasp, the lift
+def test_a_dynamic_cycle_out_of_reach_ends_the_phase_saying_why(monkeypatch, pose):
+    """An intercept whose grasp or lift IK cannot reach ends the dynamic phase (the strategy
+    turns to nothing here) with the error as the reason; nothing is grasped."""
+    from states.actions import dynamic_wait
+
+    c, q, kinds = _cycle_context(monkeypatch, ik_fails_at=pose)
+    assert dynamic_wait(c) == "stop"
+    assert c.bb.stop_reason == "dynamic cycle unreachable: IKError: out of reach"
+    assert not kinds and getattr(c, "cycle", None) is None
 
 
 def test_recover_forgets_the_cycle():
