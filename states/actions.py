@@ -26,6 +26,13 @@ from states.strategy import DynamicPlan, GraspPlan, PlacePlan, Strategy
 # [s] DynamicWait hands over to Approach this long before the timed descent must start
 # (Approach opens the fingers, already open, which takes a gripper command's time).
 DESCENT_SLACK_S = 1.2
+# [m] a look from the pre-grasp may move a turntable grasp this far (the open fingers clear a
+# centred block by 11 mm); further, the look and the track disagree: the intercept is skipped
+PREGRASP_SHIFT_MAX = 0.015
+
+
+class TrackMismatch(RuntimeError):
+    """A turntable block's look from the pre-grasp disagrees with its track."""
 INTERCEPT_GUESS_S = 0.6  # [s] first guess of the move to a pre-grasp and of the descent
 INTERCEPT_ROUNDS = 3  # [1] rounds of settling an intercept's timing
 # [m] a turntable pre-grasp is entered straight down from this much above it: the joint move
@@ -283,10 +290,46 @@ def descend(c: Context) -> str:
         if g.t_arrive is None:
             c.skills.move_line(g.T_grasp, c.deadline, "descend")
         else:  # a moving block: the fingers must surround it at t_arrive
+            if c.strategy.pregrasp_look(c.bb, g):
+                g = _look_from_pregrasp(c, g)
             c.skills.move_line_at(g.T_grasp, g.t_arrive, c.deadline, "timed descent")
-    except (*PLAN_ERRORS, LateError) as err:
+    except (*PLAN_ERRORS, LateError, TrackMismatch) as err:
         return _skip(c, err)
     return "ok"
+
+
+def _look_from_pregrasp(c: Context, g: GraspPlan) -> GraspPlan:
+    """A turntable block seen once more from the pre-grasp, just before the timed descent:
+    the grasp moves by the change this look makes to the block's predicted position at the
+    grasp time (horizontally). The lift stays: the intercept found it reachable, and at the
+    edge of reach a lift moved by 1.3 mm was not (red seed 17, hardware). The intercept was planned from the watching
+    pose's track, 3-5 s ahead; the table's speed varies (realism.turntable_speed_wobble), and
+    under the hardware profile the block came in up to 11 mm behind that prediction, a finger
+    onto its top edge (red seed 17: an open finger clears a centred block by 11 mm).
+    Unchanged when the look does not see the block; a change over PREGRASP_SHIFT_MAX, where
+    the look and the track disagree by more than the fingers' clearance, raises
+    TrackMismatch (the intercept is skipped). The record goes to the close looks."""
+    bb, sk = c.bb, c.skills
+    try:
+        before = sk.perception.predict(g.name, g.t_arrive)[0][:2, 3]
+    except (KeyError, ValueError):
+        return g
+    seen = any(d.name == g.name for d in sk.look())
+    record = {"block": g.name, "t": round(sk.time(), 3), "seen": seen, "from": "pre-grasp"}
+    bb.close_looks.append(record)
+    if not seen:
+        return g
+    d = sk.perception.predict(g.name, g.t_arrive)[0][:2, 3] - before
+    record["shift_mm"] = round(1000 * float(np.hypot(*d)), 2)
+    if float(np.hypot(*d)) > PREGRASP_SHIFT_MAX:
+        raise TrackMismatch(f"the look from the pre-grasp puts {g.name} "
+                         f"{1000 * float(np.hypot(*d)):.0f} mm from its track")
+    T_grasp = g.T_grasp.copy()
+    T_grasp[:2, 3] += d
+    g = dataclasses.replace(g, T_grasp=T_grasp)
+    c.cycle = dataclasses.replace(c.cycle, grasp=g)
+    bb.grasp = g
+    return g
 
 
 def close(c: Context) -> str:

@@ -162,6 +162,12 @@ class Strategy(ABC):
         look); None: no second look, the grasp trusts the scan."""
         return None
 
+    def pregrasp_look(self, bb: Blackboard, plan: GraspPlan) -> bool:
+        """Whether to look at a turntable block once more from the pre-grasp, just before the
+        timed descent (the grasp then moves with the look's change to the block's predicted
+        position); False: the intercept trusts the track it was planned from."""
+        return False
+
     def go_dynamic(self, bb: Blackboard) -> bool:
         """Whether to turn to the turntable once no static block is left."""
         s = self.settings

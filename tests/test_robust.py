@@ -11,6 +11,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from numpy.testing import assert_allclose
 
 from motion import kinematics, panda
 from motion.trajectory import TrajectoryError
@@ -948,3 +949,85 @@ def test_recover_forgets_the_cycle():
     c, failures = _recover_context(100.0, holding=False)
     c.cycle = SimpleNamespace(place=None, grasp=SimpleNamespace(name="cube4_static"))
     assert recover(c) == "rescan" and c.cycle is None and not failures
+
+
+def _pregrasp_context(shift_m: float, seen: bool = True, tracked: bool = True):
+    """A context for the look from the pre-grasp: a turntable block whose predicted position
+    at the grasp time moves by shift_m [m] along base y once the look's frame is in."""
+    from states.strategy import GraspPlan
+
+    looked = []
+    T_grasp, T_lift = np.eye(4), np.eye(4)
+    T_grasp[:3, 3], T_lift[:3, 3] = (0.6, 0.3, 0.25), (0.6, 0.3, 0.41)
+    g = GraspPlan("cube10_dynamic", "dynamic", np.eye(4), T_grasp, T_lift, np.zeros(7),
+                  t_arrive=60.0)
+
+    def predict(name, t):
+        if not tracked:
+            raise KeyError(name)
+        assert name == g.name and t == 60.0, (name, t)
+        T = np.eye(4)
+        T[:3, 3] = (0.6, 0.3 + (shift_m if looked else 0.0), 0.225)
+        return T, 0.001
+
+    def look():
+        looked.append(True)
+        return [SimpleNamespace(name=g.name)] if seen else [SimpleNamespace(name="cube11_dynamic")]
+
+    skills = SimpleNamespace(time=lambda: 58.5, look=look,
+                             perception=SimpleNamespace(predict=predict))
+    bb = SimpleNamespace(close_looks=[], grasp=g)
+    cycle = dataclasses.make_dataclass("Cycle", ["grasp"])(g)  # replaced, as the real one
+    return SimpleNamespace(bb=bb, skills=skills, cycle=cycle), g, looked
+
+
+def test_a_look_from_the_pre_grasp_moves_the_turntable_grasp_with_the_track():
+    """The grasp (not the lift: it was found reachable as it is) moves by the change the
+    look makes to the block's predicted position at the grasp time; the cycle and the
+    blackboard take the new grasp, and the look is recorded with its shift."""
+    from states.actions import _look_from_pregrasp
+
+    c, g, looked = _pregrasp_context(0.008)
+    new = _look_from_pregrasp(c, g)
+    assert looked and new.t_arrive == 60.0 and new.name == g.name
+    assert_allclose(new.T_grasp[:3, 3], (0.6, 0.308, 0.25), atol=1e-12)
+    assert_allclose(new.T_lift, g.T_lift)
+    assert_allclose(new.T_pregrasp, g.T_pregrasp)
+    assert c.cycle.grasp is new and c.bb.grasp is new
+    assert c.bb.close_looks == [{"block": "cube10_dynamic", "t": 58.5, "seen": True,
+                                 "from": "pre-grasp", "shift_mm": 8.0}]
+
+
+@pytest.mark.parametrize("seen, tracked", [(False, True), (True, False)])
+def test_a_look_from_the_pre_grasp_that_sees_nothing_keeps_the_grasp(seen, tracked):
+    """A look that does not show the block, or a block the tracker cannot predict, leaves
+    the grasp as planned (an untracked block is not looked at)."""
+    from states.actions import _look_from_pregrasp
+
+    c, g, looked = _pregrasp_context(0.008, seen=seen, tracked=tracked)
+    assert _look_from_pregrasp(c, g) is g and c.cycle.grasp is g
+    assert bool(looked) is tracked
+    assert c.bb.close_looks == ([{"block": "cube10_dynamic", "t": 58.5, "seen": False,
+                                  "from": "pre-grasp"}] if tracked else [])
+
+
+def test_a_look_from_the_pre_grasp_far_from_the_track_skips_the_intercept():
+    """A change just short of PREGRASP_SHIFT_MAX is followed; one just beyond it (the look and the track
+    disagree by more than the open fingers clear) raises TrackMismatch, which the descent
+    turns into a skip."""
+    from states.actions import PREGRASP_SHIFT_MAX, TrackMismatch, _look_from_pregrasp, descend
+
+    c, g, _ = _pregrasp_context(PREGRASP_SHIFT_MAX - 1e-4)
+    assert _look_from_pregrasp(c, g).T_grasp[1, 3] == pytest.approx(0.3 + PREGRASP_SHIFT_MAX - 1e-4)
+    c, g, _ = _pregrasp_context(PREGRASP_SHIFT_MAX + 1e-4)
+    with pytest.raises(TrackMismatch, match="cube10_dynamic 15 mm from its track"):
+        _look_from_pregrasp(c, g)
+    c, g, _ = _pregrasp_context(PREGRASP_SHIFT_MAX + 1e-4)  # the same, through the descent
+    failures = []
+    c.bb.fail = lambda state, reason: failures.append(reason)
+    c.model = SimpleNamespace(state="Dynamic_Grasp_Descend")
+    c.bb.now, c.deadline = 0.0, 70.0
+    c.strategy = SimpleNamespace(pregrasp_look=lambda bb, plan: True)
+    c.skills.move_line_at = lambda *a, **k: pytest.fail("descended on a mismatched track")
+    assert descend(c) == "skip"
+    assert failures and "TrackMismatch" in failures[0], failures

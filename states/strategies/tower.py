@@ -90,6 +90,10 @@ TOWER_PARAMS = {
     # final descent (the scan sees it from further and at a slant; a neighbour's grasp may
     # have pushed it since); 0: no second look
     "static_look_distance": 0.18,
+    # look at a turntable block once more from the pre-grasp, just before the timed descent,
+    # and move the grasp by the change to its predicted position (the intercept's track is
+    # 3-5 s old by then; hardware red seed 17 came in 11 mm behind it, a finger on its top)
+    "dynamic_pregrasp_look": True,
     # [m] a place follows the measured top block when it is this close to the column;
     # further off, the tower leans and building upward stops. Following half the offset, the
     # next block sits at most 12.5 mm off the one below (a quarter of its width), and its
@@ -487,6 +491,9 @@ class TowerStrategy(SeedStrategy):
     def close_look(self, bb: Blackboard, plan: GraspPlan) -> float | None:
         d = float(self._tparam("static_look_distance"))
         return d if d > 0 else None
+
+    def pregrasp_look(self, bb: Blackboard, plan: GraspPlan) -> bool:
+        return bool(self._tparam("dynamic_pregrasp_look"))
 
     def place(self, bb: Blackboard, kind: str) -> PlacePlan:
         """The place over the measured top; a static block on dynamic ones (dynamic first: a
