@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from motion import kinematics, panda
+from motion import grasp, kinematics, panda
 from motion.trajectory import TrajectoryError
 from settings.model import Settings
 from states.controller import run_match
@@ -1031,3 +1031,144 @@ def test_a_look_from_the_pre_grasp_far_from_the_track_skips_the_intercept():
     c.skills.move_line_at = lambda *a, **k: pytest.fail("descended on a mismatched track")
     assert descend(c) == "skip"
     assert failures and "TrackMismatch" in failures[0], failures
+
+
+def _close_look_context(distance=0.18, ik_ok=True, frames=None, leave_level=False,
+                        line_fails=False):
+    """A context for `_look_close`: a static block seen by the scan at (0.5, 0.2), its grasp
+    top-down turned 30 deg; each look returns the next of `frames` (lists of detections);
+    every call recorded. The clock reads 12.34567 s."""
+    from states.blackboard import Detection
+    from states.strategy import GraspPlan
+
+    calls = []
+    T_grasp = np.eye(4)
+    T_grasp[:3, :3] = grasp.rot_z(math.radians(30.0)) @ np.diag([1.0, -1.0, -1.0])
+    T_grasp[:3, 3] = (0.5, 0.2, 0.25)
+    g = GraspPlan("cube4_static", "static", np.eye(4), T_grasp, np.eye(4), np.zeros(7))
+    T_scan = np.eye(4)
+    T_scan[:3, 3] = (0.5, 0.2, 0.225)
+    scan = Detection("cube4_static", 4, "static", T_scan, 5.0, 1, 3, 1.0)
+    q_view = np.full(7, 0.3)
+    frames = list(frames or [])
+
+    def close_look(bb, plan):
+        calls.append(("close_look", bb, plan))
+        return distance
+
+    def grasp_from(bb, d):
+        calls.append(("grasp", d))
+        T = T_grasp.copy()
+        T[:3, 3] = d.T_base_block[:3, 3] + (0.0, 0.0, 0.025)
+        return dataclasses.replace(g, T_grasp=T, T_pregrasp=T + 1.0)
+
+    def ik(T, seed):
+        calls.append(("ik", T))
+        if not ik_ok:
+            raise kinematics.IKError("out of reach")
+        return q_view
+
+    def move_line(T, deadline, what):
+        if line_fails and what == "down to the close look":
+            raise TrajectoryError("line leaves reach")
+        calls.append(("line", deadline, what))
+
+    skills = SimpleNamespace(
+        ik=ik, q=lambda: np.zeros(7), time=lambda: 12.34567, move_line=move_line,
+        move_joints=lambda q, deadline, what: calls.append(("joints", q, deadline, what)),
+        wait=lambda s, deadline: calls.append(("wait", s)),
+        look=lambda: frames.pop(0) if frames else [],
+        perception=SimpleNamespace(T_ee_camera=panda.T_EE_CAMERA))
+    bb = SimpleNamespace(detections={"cube4_static": scan}, close_looks=[], grasp=g)
+    cycle = dataclasses.make_dataclass("Cycle", ["grasp", "q_pregrasp"])(g, np.zeros(7))
+    c = SimpleNamespace(bb=bb, skills=skills, cycle=cycle, leave_level=leave_level,
+                        deadline=44.0, strategy=SimpleNamespace(close_look=close_look,
+                                                                grasp=grasp_from))
+    return c, g, calls, scan, q_view
+
+
+def _seen(name: str, xyz, yaw_deg: float):
+    from states.blackboard import Detection
+
+    T = np.eye(4)
+    T[:3, :3] = grasp.rot_z(math.radians(yaw_deg))
+    T[:3, 3] = xyz
+    return Detection(name, 4, "static", T, 12.0, 1, 1, 1.0)
+
+
+def test_a_close_look_is_taken_straight_above_the_block_turned_as_the_grasp():
+    """The strategy is asked with the blackboard and the plan; the look's pose is the camera
+    `distance` straight above the scan's block, turned by the grasp's yaw, reached by a joint
+    move within the deadline; the grasp is planned again from the look's frames (their mean
+    position, the last frame's rotation) and recorded to the millisecond."""
+    from states.actions import CLOSE_LOOK_FRAMES, _look_close
+    from states.calibration import SETTLE_S, view_pose
+
+    assert CLOSE_LOOK_FRAMES == 2
+    frames = [[_seen("cube4_static", (0.504, 0.2, 0.225), 10.0)],
+              [_seen("cube11_dynamic", (0.9, 0.0, 0.2), 0.0),
+               _seen("cube4_static", (0.506, 0.198, 0.225), 12.0)]]
+    c, g, calls, scan, q_view = _close_look_context(frames=frames)
+    assert _look_close(c) is True
+    assert calls[0] == ("close_look", c.bb, g)
+    T_view = view_pose((0.5, 0.2, 0.225), 0.18, math.radians(30.0), 0.0, 0.0, panda.T_EE_CAMERA)
+    assert calls[1][0] == "ik"
+    assert_allclose(calls[1][1], T_view, atol=1e-12)
+    assert calls[2] == ("joints", q_view, 44.0, "close look") and calls[3] == ("wait", SETTLE_S)
+    d = calls[4][1]
+    assert calls[4][0] == "grasp" and d is c.bb.detections["cube4_static"]
+    assert_allclose(d.T_base_block[:3, 3], (0.505, 0.199, 0.225), atol=1e-12)
+    assert_allclose(d.T_base_block[:3, :3], grasp.rot_z(math.radians(12.0)), atol=1e-12)
+    assert c.bb.close_looks == [{"block": "cube4_static", "t": 12.346, "seen": True,
+                                 "shift_mm": round(1000 * math.hypot(0.005, 0.001), 2)}]
+    assert c.cycle.grasp is c.bb.grasp and c.cycle.grasp.T_grasp[0, 3] == pytest.approx(0.505)
+
+
+@pytest.mark.parametrize("line_fails", [False, True])
+def test_a_close_look_after_a_tall_tower_goes_level_then_down_or_by_a_joint_move(line_fails):
+    """Leaving a tall tower's place, the hand first goes level, then down to the look in a
+    straight line within the deadline; where that line cannot be planned, by a joint move."""
+    from states.actions import _look_close
+
+    c, g, calls, scan, q_view = _close_look_context(leave_level=True, line_fails=line_fails)
+    assert _look_close(c) is True
+    moves = [k for k in calls if k[0] in ("line", "joints")]
+    assert moves[0] == ("line", 44.0, "away from the tower, level")
+    if line_fails:
+        assert moves[1:] == [("joints", q_view, 44.0, "close look")]
+    else:
+        assert moves[1:] == [("line", 44.0, "down to the close look")]
+
+
+@pytest.mark.parametrize("case", ["no distance", "out of reach"])
+def test_no_close_look_leaves_the_arm_and_the_plan(case):
+    """With no distance from the strategy, or the look's pose out of reach, there is no look
+    (False: the arm did not move) and the scan's grasp stands."""
+    from states.actions import _look_close
+
+    c, g, calls, *_ = _close_look_context(distance=None if case == "no distance" else 0.18,
+                                          ik_ok=case != "out of reach")
+    assert _look_close(c) is False
+    assert not [k for k in calls if k[0] in ("line", "joints", "wait", "grasp")]
+    assert c.cycle.grasp is g and not c.bb.close_looks
+
+
+def test_a_close_look_that_sees_nothing_says_the_arm_moved():
+    """A look that does not show the block keeps the grasp but reports that the arm moved
+    (True): the approach then comes straight down from the look."""
+    from states.actions import _look_close
+
+    c, g, calls, *_ = _close_look_context(frames=[[], []])
+    assert _look_close(c) is True and c.cycle.grasp is g
+    assert c.bb.close_looks == [{"block": "cube4_static", "t": 12.346, "seen": False}]
+
+
+def test_a_close_look_seen_in_one_frame_of_two_plans_from_that_frame():
+    """Where only one of the look's frames shows the block, the grasp is planned from it."""
+    from states.actions import _look_close
+
+    frames = [[], [_seen("cube4_static", (0.503, 0.201, 0.225), 8.0)]]
+    c, g, calls, *_ = _close_look_context(frames=frames)
+    assert _look_close(c) is True and c.bb.close_looks[0]["seen"]
+    assert_allclose(c.bb.detections["cube4_static"].T_base_block[:3, 3], (0.503, 0.201, 0.225))
+    assert c.cycle.grasp.T_grasp[0, 3] == pytest.approx(0.503)
