@@ -1057,7 +1057,7 @@ def _close_look_context(distance=0.18, ik_ok=True, frames=None, leave_level=Fals
         return distance
 
     def grasp_from(bb, d):
-        calls.append(("grasp", d))
+        calls.append(("grasp", d, bb))
         T = T_grasp.copy()
         T[:3, 3] = d.T_base_block[:3, 3] + (0.0, 0.0, 0.025)
         return dataclasses.replace(g, T_grasp=T, T_pregrasp=T + 1.0)
@@ -1087,13 +1087,13 @@ def _close_look_context(distance=0.18, ik_ok=True, frames=None, leave_level=Fals
     return c, g, calls, scan, q_view
 
 
-def _seen(name: str, xyz, yaw_deg: float):
+def _seen(name: str, xyz, yaw_deg: float, t: float = 12.0):
     from states.blackboard import Detection
 
     T = np.eye(4)
     T[:3, :3] = grasp.rot_z(math.radians(yaw_deg))
     T[:3, 3] = xyz
-    return Detection(name, 4, "static", T, 12.0, 1, 1, 1.0)
+    return Detection(name, 4, "static", T, t, 1, 1, 1.0)
 
 
 def test_a_close_look_is_taken_straight_above_the_block_turned_as_the_grasp():
@@ -1105,9 +1105,9 @@ def test_a_close_look_is_taken_straight_above_the_block_turned_as_the_grasp():
     from states.calibration import SETTLE_S, view_pose
 
     assert CLOSE_LOOK_FRAMES == 2
-    frames = [[_seen("cube4_static", (0.504, 0.2, 0.225), 10.0)],
+    frames = [[_seen("cube4_static", (0.504, 0.2, 0.225), 10.0, t=12.1)],
               [_seen("cube11_dynamic", (0.9, 0.0, 0.2), 0.0),
-               _seen("cube4_static", (0.506, 0.198, 0.225), 12.0)]]
+               _seen("cube4_static", (0.506, 0.198, 0.225), 12.0, t=12.2)]]
     c, g, calls, scan, q_view = _close_look_context(frames=frames)
     assert _look_close(c) is True
     assert calls[0] == ("close_look", c.bb, g)
@@ -1116,12 +1116,15 @@ def test_a_close_look_is_taken_straight_above_the_block_turned_as_the_grasp():
     assert_allclose(calls[1][1], T_view, atol=1e-12)
     assert calls[2] == ("joints", q_view, 44.0, "close look") and calls[3] == ("wait", SETTLE_S)
     d = calls[4][1]
-    assert calls[4][0] == "grasp" and d is c.bb.detections["cube4_static"]
+    assert calls[4][0] == "grasp" and d is c.bb.detections["cube4_static"] and calls[4][2] is c.bb
+    assert d.t == 12.2  # the last frame's detection, its position the mean
     assert_allclose(d.T_base_block[:3, 3], (0.505, 0.199, 0.225), atol=1e-12)
     assert_allclose(d.T_base_block[:3, :3], grasp.rot_z(math.radians(12.0)), atol=1e-12)
     assert c.bb.close_looks == [{"block": "cube4_static", "t": 12.346, "seen": True,
                                  "shift_mm": round(1000 * math.hypot(0.005, 0.001), 2)}]
     assert c.cycle.grasp is c.bb.grasp and c.cycle.grasp.T_grasp[0, 3] == pytest.approx(0.505)
+    assert calls[5][0] == "ik" and calls[5][1] is c.cycle.grasp.T_pregrasp
+    assert c.cycle.q_pregrasp is q_view  # the new pre-grasp's IK, seeded by the look's
 
 
 @pytest.mark.parametrize("line_fails", [False, True])
