@@ -1175,3 +1175,145 @@ def test_a_close_look_seen_in_one_frame_of_two_plans_from_that_frame():
     assert _look_close(c) is True and c.bb.close_looks[0]["seen"]
     assert_allclose(c.bb.detections["cube4_static"].T_base_block[:3, 3], (0.503, 0.201, 0.225))
     assert c.cycle.grasp.T_grasp[0, 3] == pytest.approx(0.503)
+
+
+# -- the look at the tower after a place -------------------------------------------------
+TOWER_XY = (0.5, -0.1)
+
+
+def _top(name: str, level: int, dx: float = 0.0, dy: float = 0.0, dz: float = 0.0):
+    """A detection of a block standing at `level` (0: on the platform) over the column."""
+    from states.blackboard import Detection
+
+    a = Settings().arena
+    T = np.eye(4)
+    T[:3, 3] = (TOWER_XY[0] + dx, TOWER_XY[1] + dy,
+                a.platform_height + (level + 0.5) * a.block_size + dz)
+    return Detection(name, 4, "static", T, 50.0, 1, 1, 1.0)
+
+
+def _tower_context(levels: int, looks=(), retreat_fails: bool = False):
+    """A context for Retreat after a block was released on a tower of `levels` blocks (the
+    blackboard's height: `levels` blocks); each look returns the next of `looks`; moves and
+    failures recorded."""
+    from states.blackboard import Blackboard
+    from states.strategy import GraspPlan, PlacePlan
+
+    a = Settings().arena
+    bb = Blackboard(team="blue", match_end=240.0)
+    bb.tower_height = levels * a.block_size
+    moves, looks = [], list(looks)
+
+    def move_line(T, deadline, what):
+        if retreat_fails and what == "retreat":
+            raise TrajectoryError("line unreachable")
+        moves.append((T, deadline, what))
+
+    T_pre, T_place, T_back = np.eye(4), np.eye(4), np.eye(4)
+    T_pre[2, 3], T_place[2, 3], T_back[2, 3] = 0.6, 0.5, 0.55
+    place = PlacePlan(TOWER_XY, T_pre, T_place, T_back, np.zeros(7))
+    g = GraspPlan("cube4_static", "static", np.eye(4), np.eye(4), np.eye(4), np.zeros(7))
+    skills = SimpleNamespace(time=lambda: 50.0, move_line=move_line,
+                             look=lambda: looks.pop(0) if looks else [])
+    cycle = SimpleNamespace(grasp=g, place=place)
+    c = SimpleNamespace(bb=bb, skills=skills, settings=Settings(), deadline=60.0, cycle=cycle,
+                        placed=("cube4_static", "static"), leave_level=False,
+                        strategy=SimpleNamespace(tower_frames=1),
+                        model=SimpleNamespace(state="Static_Place_Retreat"))
+    return c, moves, place
+
+
+def test_the_tower_look_takes_the_new_top_block_over_the_column():
+    """The look shows the block just placed on top: the height is its top face above the
+    platform, the top's position is kept, the tower counts it, nothing is looked at again."""
+    from states.actions import retreat
+
+    a = Settings().arena
+    c, moves, place = _tower_context(3, [[_top("cube5_static", 2),
+                                          _top("cube4_static", 3, dx=0.004, dy=-0.002,
+                                               dz=0.001)]])
+    assert retreat(c) == "ok" and c.cycle is None and c.placed is None
+    assert c.bb.tower_height == pytest.approx(4 * a.block_size + 0.001)
+    assert c.bb.tower_top_xy == pytest.approx((TOWER_XY[0] + 0.004, TOWER_XY[1] - 0.002))
+    assert c.bb.tower_measured is True and c.bb.stacked["static"] == 1
+    assert c.bb.tower_blocks == ["cube4_static"] and not c.bb.failures
+    assert [m[2] for m in moves] == ["retreat"] and moves[0][1] == 60.0
+
+
+@pytest.mark.parametrize("looks, reason", [
+    ([], "tower not seen after placing cube4_static: height assumed one block higher"),
+    ([[_top("cube5_static", 2)]] * 3,  # the old top only, in every look: the new one unread
+     "cube4_static not seen on the tower (the block below it is): height assumed one block "
+     "higher"),
+])
+def test_a_tower_look_without_the_new_block_counts_it_one_block_higher(looks, reason):
+    """Seeing nothing on the tower, or only its old top with the block just placed nowhere,
+    the height is taken one block higher, unmeasured (false in the report), and the block
+    counts; the hand looks again from higher (each of LOOK_AGAIN_RAISES) before deciding."""
+    from states.actions import LOOK_AGAIN_RAISES, retreat
+
+    a = Settings().arena
+    c, moves, place = _tower_context(3, looks)
+    assert retreat(c) == "ok"
+    assert c.bb.tower_height == pytest.approx(4 * a.block_size)
+    assert c.bb.beliefs()["tower_measured"] is False and c.bb.stacked["static"] == 1
+    assert [f.reason for f in c.bb.failures] == [reason]
+    raises = [m[0][2, 3] - place.T_retreat[2, 3] for m in moves[1:]]
+    assert [m[2] for m in moves[1:]] == ["look at the tower again, higher"] * 2
+    assert raises == pytest.approx(list(LOOK_AGAIN_RAISES))
+
+
+def test_a_block_not_on_the_tower_is_not_counted_and_says_the_height_measured():
+    """A look whose top is lower than before (the block fell, and the one below too) does
+    not count the block; the failure gives the measured height to the millimetre; blocks off
+    the tower's footprint (a block's length away in x alone) are not its top."""
+    from states.actions import retreat
+
+    a = Settings().arena
+    off = _top("cube6_static", 10, dx=1.2 * a.block_size)  # higher, but beside the tower
+    c, moves, place = _tower_context(11, [[_top("cube5_static", 9, dz=0.0004), off]] * 3)
+    assert retreat(c) == "ok"
+    assert c.bb.tower_height == pytest.approx(10 * a.block_size + 0.0004)
+    assert c.bb.stacked["static"] == 0 and c.bb.tower_blocks == []
+    assert c.bb.failures[-1].reason == "cube4_static not on the tower: measured height 500 mm"
+
+
+def test_an_unplannable_retreat_backs_straight_up_to_the_pre_place_and_says_why():
+    """When the retreat's line cannot be planned, the hand goes back up to the pre-place the
+    way it came (within the deadline) and the failure names the error; the look follows."""
+    from states.actions import retreat
+
+    c, moves, place = _tower_context(3, [[_top("cube4_static", 3)]], retreat_fails=True)
+    assert retreat(c) == "ok"
+    assert moves[0] == (place.T_preplace, 60.0, "retreat up")
+    assert [f.reason for f in c.bb.failures] == [
+        "retreat unplannable, backing straight up: TrajectoryError: line unreachable"]
+    assert c.bb.stacked["static"] == 1
+
+
+@pytest.mark.parametrize("dz_blocks, new", [(-0.45, True), (-0.55, False), (-0.6, False),
+                                            (-0.4, True)])
+def test_a_new_top_is_seen_above_half_a_block_below_where_it_should_stand(dz_blocks, new):
+    """The block just placed counts as seen when a block on the footprint stands higher than
+    half a block below its expected centre (the old height plus half a block)."""
+    from states.actions import _new_top_seen
+
+    a = Settings().arena
+    c, _, place = _tower_context(3)
+    d = _top("cube4_static", 3, dz=dz_blocks * a.block_size)
+    assert _new_top_seen(c, [d], place) is new
+
+
+@pytest.mark.parametrize("dh_blocks, hidden", [(0.4, True), (-0.4, True), (0.8, False),
+                                               (0.0, True)])
+def test_the_old_top_hides_the_new_block_within_half_a_block_of_the_old_height(dh_blocks,
+                                                                                hidden):
+    """Only a top within half a block of the height before the place, with the block just
+    placed nowhere in the look, stands for a block on it unseen."""
+    from states.actions import _hidden_on_top
+
+    a = Settings().arena
+    c, _, _ = _tower_context(3)
+    height = c.bb.tower_height + dh_blocks * a.block_size
+    assert _hidden_on_top(c, [_top("cube5_static", 2)], height, "cube4_static") is hidden
+    assert _hidden_on_top(c, [_top("cube4_static", 3)], height, "cube4_static") is False
