@@ -1259,7 +1259,7 @@ def test_a_tower_look_without_the_new_block_counts_it_one_block_higher(looks, re
     assert c.bb.beliefs()["tower_measured"] is False and c.bb.stacked["static"] == 1
     assert [f.reason for f in c.bb.failures] == [reason]
     raises = [m[0][2, 3] - place.T_retreat[2, 3] for m in moves[1:]]
-    assert [m[2] for m in moves[1:]] == ["look at the tower again, higher"] * 2
+    assert [m[1:] for m in moves[1:]] == [(60.0, "look at the tower again, higher")] * 2
     assert raises == pytest.approx(list(LOOK_AGAIN_RAISES))
 
 
