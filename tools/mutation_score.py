@@ -30,17 +30,40 @@ def tally(lines, only: set[str] | None = None) -> dict[str, Counter]:
     return out
 
 
+def merged(listings: list[list[str]]) -> list[str]:
+    """One "name: status" line per mutant from several listings, in order: a later checked
+    verdict replaces an earlier one; an unchecked one never does."""
+    out: dict[str, str] = {}
+    for lines in listings:
+        for line in lines:
+            m = NAME.match(line)
+            if not m:
+                continue
+            name = line.split(": ")[0].strip()
+            if name not in out or m["status"].strip() not in UNCHECKED:
+                out[name] = line
+    return list(out.values())
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--target", type=float, default=90.0, help="[%%] killed, over all files")
     ap.add_argument("--mutmut", default=str(Path(sys.executable).with_name("mutmut")))
     ap.add_argument("--names", type=Path, nargs="*", default=[],
                     help="files of mutant names (one a line): score only those (a sample)")
+    ap.add_argument("--results", type=Path, nargs="*", default=[],
+                    help="saved `mutmut results --all true` listings to score instead of "
+                         "mutmut's cache, in order: a later listing's verdict on a mutant "
+                         "replaces an earlier one's unless it is unchecked (a run, then a "
+                         "re-check of its survivors by name)")
     args = ap.parse_args(argv)
     only = {n.strip() for f in args.names for n in f.read_text().split()} or None
-    text = subprocess.run([args.mutmut, "results", "--all", "true"], capture_output=True,
-                          text=True, check=True).stdout
-    table = tally(text.splitlines(), only)
+    if args.results:
+        lines = merged([f.read_text().splitlines() for f in args.results])
+    else:
+        lines = subprocess.run([args.mutmut, "results", "--all", "true"], capture_output=True,
+                               text=True, check=True).stdout.splitlines()
+    table = tally(lines, only)
     if not table:
         print("no mutation results: run `make mutate` first", file=sys.stderr)
         return 2
