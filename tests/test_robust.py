@@ -1317,3 +1317,49 @@ def test_the_old_top_hides_the_new_block_within_half_a_block_of_the_old_height(d
     height = c.bb.tower_height + dh_blocks * a.block_size
     assert _hidden_on_top(c, [_top("cube5_static", 2)], height, "cube4_static") is hidden
     assert _hidden_on_top(c, [_top("cube4_static", 3)], height, "cube4_static") is False
+
+
+def _release_context(width: float, holding: str | None, grasped: str = "cube10_dynamic"):
+    """A context for Release: the fingers open to `width` [m] (released from 75 mm)."""
+    from states.blackboard import Blackboard
+    from states.strategy import GraspPlan
+
+    bb = Blackboard(team="red", match_end=240.0)
+    bb.holding = holding
+    g = GraspPlan(grasped, "dynamic", np.eye(4), np.eye(4), np.eye(4), np.zeros(7))
+    opened = []
+    skills = SimpleNamespace(time=lambda: 80.0,
+                             open=lambda deadline: opened.append(deadline)
+                             or SimpleNamespace(width=width),
+                             released=lambda state: state.width >= 0.075)
+    c = SimpleNamespace(bb=bb, skills=skills, cycle=SimpleNamespace(grasp=g), placed=None,
+                        held_recoveries=2, deadline=85.0,
+                        model=SimpleNamespace(state="Dynamic_Place_Release"))
+    return c, opened
+
+
+@pytest.mark.parametrize("holding, placed", [
+    ("cube11_dynamic", "cube11_dynamic"),  # the block in hand as the blackboard has it
+    (None, "cube10_dynamic"),  # else the cycle's grasp
+])
+def test_a_release_places_the_block_in_hand_and_clears_the_recoveries(holding, placed):
+    """Open within the deadline: the block placed is the one the blackboard holds (else the
+    grasped one), a dynamic one is carried off the turntable, the hand is empty and the
+    held-block recoveries start again from 0."""
+    from states.actions import release
+
+    c, opened = _release_context(0.08, holding)
+    assert release(c) == "ok" and opened == [85.0]
+    assert c.placed == (placed, "dynamic") and c.bb.carried_off == {placed}
+    assert c.bb.holding is None and c.held_recoveries == 0 and not c.bb.failures
+
+
+def test_a_release_whose_fingers_stop_short_is_stuck_and_says_their_width():
+    """Fingers that stop short of released are `stuck`, the width in the failure to 0.1 mm;
+    the block is still in hand and nothing is placed."""
+    from states.actions import release
+
+    c, _ = _release_context(0.0537, "cube11_dynamic")
+    assert release(c) == "stuck"
+    assert [f.reason for f in c.bb.failures] == ["fingers did not open: 53.7 mm"]
+    assert c.placed is None and c.bb.holding == "cube11_dynamic" and c.held_recoveries == 2
