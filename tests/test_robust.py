@@ -1363,3 +1363,40 @@ def test_a_release_whose_fingers_stop_short_is_stuck_and_says_their_width():
     assert release(c) == "stuck"
     assert [f.reason for f in c.bb.failures] == ["fingers did not open: 53.7 mm"]
     assert c.placed is None and c.bb.holding == "cube11_dynamic" and c.held_recoveries == 2
+
+
+def test_the_lower_is_a_labelled_line_to_the_place_within_the_deadline():
+    """Lower: a straight TCP line to the plan's place pose, with the cycle's deadline and
+    its label (which a failure names)."""
+    from states.actions import lower
+
+    moves = []
+    place = SimpleNamespace(T_place=np.eye(4) * 2)
+    c = SimpleNamespace(skills=SimpleNamespace(move_line=lambda T, d, what: moves.append(
+        (T, d, what))), cycle=SimpleNamespace(place=place), deadline=91.0)
+    assert lower(c) == "ok" and moves == [(place.T_place, 91.0, "lower")]
+
+
+@pytest.mark.parametrize("held", [True, False])
+def test_a_block_slipping_out_in_the_retract_fails_and_asks_for_a_new_scan(held):
+    """The retract is a line to the grasp's lift pose within the deadline; a block no longer
+    in hand after it is a failure naming it, the hand counts as empty and the next Scan takes
+    new frames; one still held goes on."""
+    from states.actions import retract
+    from states.blackboard import Blackboard
+
+    moves = []
+    bb = Blackboard(team="blue", match_end=240.0)
+    bb.holding, bb.rescan = "cube4_static", False
+    g = SimpleNamespace(T_lift=np.eye(4) * 3)
+    skills = SimpleNamespace(time=lambda: 30.0, holding=lambda: held,
+                             move_line=lambda T, d, what: moves.append((T, d, what)))
+    c = SimpleNamespace(bb=bb, skills=skills, cycle=SimpleNamespace(grasp=g), deadline=40.0,
+                        model=SimpleNamespace(state="Static_Retract"))
+    assert retract(c) == ("ok" if held else "fail")
+    assert moves == [(g.T_lift, 40.0, "retract")]
+    if held:
+        assert bb.holding == "cube4_static" and not bb.rescan and not bb.failures
+    else:
+        assert bb.holding is None and bb.rescan is True
+        assert [f.reason for f in bb.failures] == ["cube4_static slipped out during the retract"]
