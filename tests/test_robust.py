@@ -1400,3 +1400,34 @@ def test_a_block_slipping_out_in_the_retract_fails_and_asks_for_a_new_scan(held)
     else:
         assert bb.holding is None and bb.rescan is True
         assert [f.reason for f in bb.failures] == ["cube4_static slipped out during the retract"]
+
+
+@pytest.mark.parametrize("kind", ["static", "dynamic"])
+def test_a_close_counts_an_attempt_at_the_block_and_a_turntable_close(kind):
+    """Each close counts one more attempt at its block (on top of earlier ones); a turntable
+    block's close counts one more turntable close too, a static block's does not."""
+    from states.actions import close
+    from states.blackboard import Blackboard
+
+    bb = Blackboard(team="blue", match_end=240.0)
+    name = f"cube4_{kind}"
+    bb.attempts, bb.dynamic_attempts = {name: 1, "cube5_static": 1}, 2
+    closed = []
+    c = SimpleNamespace(bb=bb, cycle=SimpleNamespace(grasp=SimpleNamespace(name=name, kind=kind)),
+                        skills=SimpleNamespace(close=lambda deadline: closed.append(deadline)),
+                        deadline=33.0)
+    assert close(c) == "ok" and closed == [33.0]
+    assert bb.attempts == {name: 2, "cube5_static": 1}
+    assert bb.dynamic_attempts == (3 if kind == "dynamic" else 2)
+
+
+def test_forgetting_a_block_needs_no_forget_in_perception():
+    """A perception without `forget` (another backend's) is left alone; one with it forgets
+    the block named."""
+    from states.actions import _forget
+
+    _forget(SimpleNamespace(skills=SimpleNamespace(perception=SimpleNamespace())), "cube4_static")
+    forgotten = []
+    perception = SimpleNamespace(forget=forgotten.append)
+    _forget(SimpleNamespace(skills=SimpleNamespace(perception=perception)), "cube4_static")
+    assert forgotten == ["cube4_static"]
