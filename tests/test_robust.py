@@ -1012,9 +1012,9 @@ def test_a_look_from_the_pre_grasp_that_sees_nothing_keeps_the_grasp(seen, track
 
 
 def test_a_look_from_the_pre_grasp_far_from_the_track_skips_the_intercept():
-    """A change just short of PREGRASP_SHIFT_MAX is followed; one just beyond it (the look and the track
-    disagree by more than the open fingers clear) raises TrackMismatch, which the descent
-    turns into a skip."""
+    """A change just short of PREGRASP_SHIFT_MAX is followed; one just beyond it (the look
+    and the track disagree by more than the open fingers clear) raises TrackMismatch, which
+    the descent turns into a skip."""
     from states.actions import PREGRASP_SHIFT_MAX, TrackMismatch, _look_from_pregrasp, descend
 
     c, g, _ = _pregrasp_context(PREGRASP_SHIFT_MAX - 1e-4)
@@ -1431,3 +1431,89 @@ def test_forgetting_a_block_needs_no_forget_in_perception():
     perception = SimpleNamespace(forget=forgotten.append)
     _forget(SimpleNamespace(skills=SimpleNamespace(perception=perception)), "cube4_static")
     assert forgotten == ["cube4_static"]
+
+
+@pytest.mark.parametrize("moving", [False, True])
+def test_the_descent_is_a_labelled_line_within_the_deadline_timed_for_a_moving_block(moving):
+    """A standing block: a straight line down to the grasp ("descend"); a moving one: the line
+    timed to end at its arrival ("timed descent"); both within the cycle's deadline."""
+    from states.actions import descend
+
+    moves = []
+    g = SimpleNamespace(name="cube4_static", kind="static", T_grasp=np.eye(4) * 2,
+                        t_arrive=70.0 if moving else None)
+    skills = SimpleNamespace(
+        move_line=lambda T, d, what: moves.append((T, d, what)),
+        move_line_at=lambda T, t, d, what: moves.append((T, t, d, what)))
+    c = SimpleNamespace(cycle=SimpleNamespace(grasp=g), skills=skills, deadline=75.0, bb=None,
+                        strategy=SimpleNamespace(pregrasp_look=lambda bb, plan: False))
+    assert descend(c) == "ok"
+    assert moves == ([(g.T_grasp, 70.0, 75.0, "timed descent")] if moving
+                     else [(g.T_grasp, 75.0, "descend")])
+
+
+def test_the_approach_asks_for_the_block_now_and_comes_down_from_the_close_look(monkeypatch):
+    """A static block is looked up among perception's blocks as of now; after a close look
+    the hand comes straight down from it to the pre-grasp, within the deadline."""
+    from states import actions
+
+    asked, moves = [], []
+    g = SimpleNamespace(name="cube4_static", kind="static", T_pregrasp=np.eye(4) * 2)
+    perception = SimpleNamespace(blocks=lambda t: asked.append(t) or {"cube4_static": None})
+    skills = SimpleNamespace(time=lambda: 21.5, perception=perception,
+                             open=lambda deadline: None,
+                             move_line=lambda T, d, what: moves.append((T, d, what)))
+    c = SimpleNamespace(bb=SimpleNamespace(), cycle=SimpleNamespace(grasp=g), skills=skills,
+                        deadline=30.0)
+    monkeypatch.setattr(actions, "_look_close", lambda c_: True)
+    assert actions.approach(c) == "ok" and asked == [21.5]
+    assert moves == [(g.T_pregrasp, 30.0, "approach from the close look")]
+
+
+def _verify_context(width: float, held: bool, attempts: dict, max_attempts: int = 1):
+    from states.blackboard import Blackboard
+
+    bb = Blackboard(team="blue", match_end=240.0)
+    bb.attempts, bb.rescan = dict(attempts), False
+    states, moves = [], []
+    state = SimpleNamespace(width=width)
+    g = SimpleNamespace(name="cube4_static", kind="static", T_pregrasp=np.eye(4) * 2,
+                        T_lift=np.eye(4) * 3)
+    skills = SimpleNamespace(
+        time=lambda: 22.0, robot=SimpleNamespace(gripper_state=lambda: state),
+        holding=lambda s: states.append(s) or held, open=lambda deadline: None,
+        tol=SimpleNamespace(grasp_width_min=0.04447, grasp_width_max=0.07048),
+        perception=SimpleNamespace(), move_line=lambda T, d, what: moves.append((T, d, what)))
+    settings = SimpleNamespace(strategy=SimpleNamespace(max_grasp_attempts=max_attempts))
+    c = SimpleNamespace(bb=bb, skills=skills, cycle=SimpleNamespace(grasp=g), deadline=28.0,
+                        settings=settings, model=SimpleNamespace(state="Static_Grasp_Verify"))
+    return c, state, states, moves
+
+
+def test_the_grasp_check_reads_the_fingers_state_once_and_a_miss_says_the_widths():
+    """The check judges the gripper state it read (not a fresh one); a miss names the finger
+    width to 0.1 mm and the widths a block reads as, to the mm, and goes back to the
+    pre-grasp; a held block is the blackboard's."""
+    from states.actions import verify
+
+    c, state, states, moves = _verify_context(0.07994, held=False, attempts={"cube4_static": 1},
+                                              max_attempts=2)
+    assert verify(c) == "missed" and states == [state]
+    assert [f.reason for f in c.bb.failures] == [
+        "grasp of cube4_static missed: fingers at 79.9 mm (a block reads 44-70 mm)"]
+    assert moves == [(c.cycle.grasp.T_pregrasp, 28.0, "back to pre-grasp")]
+    assert c.bb.rescan is True and c.bb.skipped == set()
+
+    c, state, states, _ = _verify_context(0.05, held=True, attempts={"cube4_static": 1})
+    assert verify(c) == "held" and states == [state] and c.bb.holding == "cube4_static"
+
+
+def test_a_miss_skips_a_static_block_only_at_its_attempt_limit():
+    """A missed static block is skipped once its attempts reach the limit; one not counted
+    yet (no close recorded) is not."""
+    from states.actions import verify
+
+    c, *_ = _verify_context(0.0, held=False, attempts={"cube4_static": 1}, max_attempts=1)
+    assert verify(c) == "missed" and c.bb.skipped == {"cube4_static"}
+    c, *_ = _verify_context(0.0, held=False, attempts={}, max_attempts=1)
+    assert verify(c) == "missed" and c.bb.skipped == set()
