@@ -1517,3 +1517,31 @@ def test_a_miss_skips_a_static_block_only_at_its_attempt_limit():
     assert verify(c) == "missed" and c.bb.skipped == {"cube4_static"}
     c, *_ = _verify_context(0.0, held=False, attempts={}, max_attempts=1)
     assert verify(c) == "missed" and c.bb.skipped == set()
+
+
+@pytest.mark.parametrize("leave_level", [False, True])
+def test_an_approach_without_a_close_look_is_a_joint_move_after_leaving_the_tower(
+        monkeypatch, leave_level):
+    """With no close look the approach is one labelled joint move to the pre-grasp's IK
+    (seeded by the cycle's) within the deadline; after a tall tower's place the hand first
+    leaves level toward that pre-grasp, once: the level move is spent."""
+    from states import actions
+
+    moves = []
+    g = SimpleNamespace(name="cube10_dynamic", kind="dynamic", T_pregrasp=np.eye(4))
+    g.T_pregrasp[:3, 3] = (0.4, 0.3, 0.35)
+    q_seed, q_pre = np.full(7, 0.1), np.full(7, 0.2)
+    skills = SimpleNamespace(
+        time=lambda: 21.5, open=lambda deadline: None, q=lambda: np.zeros(7),
+        ik=lambda T, seed: q_pre if T is g.T_pregrasp and seed is q_seed else pytest.fail(),
+        move_line=lambda T, d, what: moves.append(("line", T[:3, 3].round(3).tolist(), d,
+                                                   what)),
+        move_joints=lambda q, d, what: moves.append(("joints", q, d, what)))
+    c = SimpleNamespace(bb=SimpleNamespace(), skills=skills, deadline=30.0,
+                        cycle=SimpleNamespace(grasp=g, q_pregrasp=q_seed),
+                        leave_level=leave_level)
+    assert actions.approach(c) == "ok" and c.leave_level is False
+    here_z = round(float(kinematics.forward(np.zeros(7))[2, 3]), 3)  # the hand stays this high
+    level = [("line", [0.4, 0.3, max(0.35, here_z)], 30.0, "away from the tower, level")
+             ] if leave_level else []
+    assert moves == level + [("joints", q_pre, 30.0, "approach")]
