@@ -1545,3 +1545,95 @@ def test_an_approach_without_a_close_look_is_a_joint_move_after_leaving_the_towe
     level = [("line", [0.4, 0.3, max(0.35, here_z)], 30.0, "away from the tower, level")
              ] if leave_level else []
     assert moves == level + [("joints", q_pre, 30.0, "approach")]
+
+
+def _scan_context(stop="", dynamic_first=False, go_dynamic=False, targets=(), ik_fails=(),
+                  rescan=True, match_end=240.0):
+    """A context for Scan: the strategy's stop reason, turn and targets (in order); IK fails
+    for the grasps of the blocks named in `ik_fails`; joint moves 1 s each, grippers 0.5 s;
+    the scan sees cube4 and cube5 (cube6 was known before and is gone)."""
+    from states.blackboard import Blackboard, Detection
+    from states.strategy import GraspPlan, PlacePlan
+
+    def det(name):
+        return Detection(name, 4, "static", np.eye(4), 10.0, 1, 1, 1.0)
+
+    bb = Blackboard(team="blue", match_end=match_end)
+    bb.rescan, bb.detections = rescan, {"cube6_static": det("cube6_static")}
+    calls, targets = [], list(targets)
+    pose = np.eye(4)
+    plans = {n: GraspPlan(n, "static", pose * 2, pose * 3, pose * 4, np.zeros(7))
+             for n in ("cube4_static", "cube5_static")}
+
+    def ik(T, seed):
+        name = next((n for n, p in plans.items() if T is p.T_pregrasp), None)
+        if name in ik_fails:
+            raise kinematics.IKError("out of reach")
+        return np.zeros(7)
+
+    strategy = SimpleNamespace(
+        should_stop=lambda bb_: stop, dynamic_first=lambda bb_: dynamic_first,
+        go_dynamic=lambda bb_: go_dynamic, scan_poses=lambda: [np.zeros(7)], scan_frames=2,
+        choose_target=lambda bb_: next((t for t in targets if t not in bb_.skipped), None),
+        grasp=lambda bb_, d: plans[d.name], cycle_margin=1.0, cycle_margin_s=2.0,
+        place=lambda bb_, kind: PlacePlan((0.5, 0.1), pose * 5, pose * 6, pose * 7, np.zeros(7)))
+    skills = SimpleNamespace(
+        time=lambda: 30.0, q=lambda: np.zeros(7), ik=ik, joint_duration=lambda a, b: 1.0,
+        gripper_duration=lambda: 0.5,
+        scan=lambda poses, frames, deadline: calls.append(("scan", len(poses), frames,
+                                                           deadline))
+        or {n: det(n) for n in ("cube4_static", "cube5_static")})
+    c = SimpleNamespace(bb=bb, strategy=strategy, skills=skills, deadline=50.0, cycle=None,
+                        leave_level=False, model=SimpleNamespace(state="Static_Scan"))
+    return c, calls, plans
+
+
+def test_scan_stops_when_the_strategy_says_so_and_turns_when_it_plays_the_turntable_first():
+    """The strategy's stop reason ends the match at Scan, before any look; a strategy that
+    plays the turntable first turns to it."""
+    from states.actions import scan
+
+    c, calls, _ = _scan_context(stop="the tower has 12 blocks")
+    assert scan(c) == "stop" and c.bb.stop_reason == "the tower has 12 blocks" and not calls
+    c, calls, _ = _scan_context(dynamic_first=True, go_dynamic=True)
+    assert scan(c) == "cleared" and not calls and c.bb.stop_reason == ""
+
+
+def test_scan_looks_anew_names_the_blocks_gone_and_plans_a_cycle_on_the_target():
+    """A rescan looks from the strategy's poses (its frames, the deadline), says which known
+    static block went missing, and plans the cycle on the first reachable target: a block
+    out of reach is skipped with the error; the cycle's estimate is the joint moves (pre-grasp,
+    grasp, lift, pre-place, place, pre-place: 6 s) and three gripper actions with margins."""
+    from states.actions import scan
+
+    c, calls, plans = _scan_context(targets=["cube5_static", "cube4_static"],
+                                    ik_fails={"cube5_static"})
+    assert scan(c) == "found"
+    assert calls == [("scan", 1, 2, 50.0)] and c.bb.rescan is False and c.bb.now == 30.0
+    assert [f.reason for f in c.bb.failures] == [
+        "cube6_static went missing", "cube5_static skipped: IKError: out of reach"]
+    assert c.bb.skipped == {"cube5_static"}
+    estimate = 1.0 * (6 * 1.0 + 3 * 0.5) + 2.0
+    assert c.bb.target == "cube4_static" and c.bb.grasp is plans["cube4_static"]
+    assert c.cycle.grasp is plans["cube4_static"] and c.cycle.estimate_s == estimate
+    assert c.bb.cycle_estimate_s == estimate
+
+
+@pytest.mark.parametrize("go_dynamic, outcome", [(True, "cleared"), (False, "stop")])
+def test_scan_with_no_target_left_turns_to_the_turntable_or_stops(go_dynamic, outcome):
+    """No static block left to take: the turntable's turn, or the match ends saying so."""
+    from states.actions import scan
+
+    c, calls, _ = _scan_context(go_dynamic=go_dynamic, rescan=False)
+    c.bb.detections = {"cube4_static": c.bb.detections["cube6_static"]}
+    assert scan(c) == outcome and not calls
+    assert c.bb.stop_reason == ("" if go_dynamic else "no static block left")
+
+
+def test_scan_stops_when_the_cycle_does_not_fit_in_the_match():
+    """A cycle that does not fit in the time left ends the match with the reason."""
+    from states.actions import scan
+
+    c, _, _ = _scan_context(targets=["cube4_static"], match_end=35.0)
+    assert scan(c) == "stop" and c.cycle is None
+    assert c.bb.stop_reason == "no time for a cycle on cube4_static: needs 9.5 s, 5.0 s left"
