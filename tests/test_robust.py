@@ -974,7 +974,7 @@ def _pregrasp_context(shift_m: float, seen: bool = True, tracked: bool = True):
         looked.append(True)
         return [SimpleNamespace(name=g.name)] if seen else [SimpleNamespace(name="cube11_dynamic")]
 
-    skills = SimpleNamespace(time=lambda: 58.5, look=look,
+    skills = SimpleNamespace(time=lambda: 58.51234, look=look,
                              perception=SimpleNamespace(predict=predict))
     bb = SimpleNamespace(close_looks=[], grasp=g)
     cycle = dataclasses.make_dataclass("Cycle", ["grasp"])(g)  # replaced, as the real one
@@ -987,15 +987,15 @@ def test_a_look_from_the_pre_grasp_moves_the_turntable_grasp_with_the_track():
     blackboard take the new grasp, and the look is recorded with its shift."""
     from states.actions import _look_from_pregrasp
 
-    c, g, looked = _pregrasp_context(0.008)
+    c, g, looked = _pregrasp_context(0.0081234)
     new = _look_from_pregrasp(c, g)
     assert looked and new.t_arrive == 60.0 and new.name == g.name
-    assert_allclose(new.T_grasp[:3, 3], (0.6, 0.308, 0.25), atol=1e-12)
+    assert_allclose(new.T_grasp[:3, 3], (0.6, 0.3081234, 0.25), atol=1e-12)
     assert_allclose(new.T_lift, g.T_lift)
     assert_allclose(new.T_pregrasp, g.T_pregrasp)
     assert c.cycle.grasp is new and c.bb.grasp is new
-    assert c.bb.close_looks == [{"block": "cube10_dynamic", "t": 58.5, "seen": True,
-                                 "from": "pre-grasp", "shift_mm": 8.0}]
+    assert c.bb.close_looks == [{"block": "cube10_dynamic", "t": 58.512, "seen": True,
+                                 "from": "pre-grasp", "shift_mm": 8.12}]
 
 
 @pytest.mark.parametrize("seen, tracked", [(False, True), (True, False)])
@@ -1007,7 +1007,7 @@ def test_a_look_from_the_pre_grasp_that_sees_nothing_keeps_the_grasp(seen, track
     c, g, looked = _pregrasp_context(0.008, seen=seen, tracked=tracked)
     assert _look_from_pregrasp(c, g) is g and c.cycle.grasp is g
     assert bool(looked) is tracked
-    assert c.bb.close_looks == ([{"block": "cube10_dynamic", "t": 58.5, "seen": False,
+    assert c.bb.close_looks == ([{"block": "cube10_dynamic", "t": 58.512, "seen": False,
                                   "from": "pre-grasp"}] if tracked else [])
 
 
@@ -1019,7 +1019,7 @@ def test_a_look_from_the_pre_grasp_far_from_the_track_skips_the_intercept():
 
     c, g, _ = _pregrasp_context(PREGRASP_SHIFT_MAX - 1e-4)
     assert _look_from_pregrasp(c, g).T_grasp[1, 3] == pytest.approx(0.3 + PREGRASP_SHIFT_MAX - 1e-4)
-    c, g, _ = _pregrasp_context(PREGRASP_SHIFT_MAX + 1e-4)
+    c, g, _ = _pregrasp_context(PREGRASP_SHIFT_MAX + 0.00049)
     with pytest.raises(TrackMismatch, match="cube10_dynamic 15 mm from its track"):
         _look_from_pregrasp(c, g)
     c, g, _ = _pregrasp_context(PREGRASP_SHIFT_MAX + 1e-4)  # the same, through the descent
@@ -1192,7 +1192,7 @@ def _top(name: str, level: int, dx: float = 0.0, dy: float = 0.0, dz: float = 0.
     return Detection(name, 4, "static", T, 50.0, 1, 1, 1.0)
 
 
-def _tower_context(levels: int, looks=(), retreat_fails: bool = False):
+def _tower_context(levels: int, looks=(), retreat_fails: bool = False, again_fails=False):
     """A context for Retreat after a block was released on a tower of `levels` blocks (the
     blackboard's height: `levels` blocks); each look returns the next of `looks`; moves and
     failures recorded."""
@@ -1205,14 +1205,15 @@ def _tower_context(levels: int, looks=(), retreat_fails: bool = False):
     moves, looks = [], list(looks)
 
     def move_line(T, deadline, what):
-        if retreat_fails and what == "retreat":
+        if (retreat_fails and what == "retreat") or (again_fails and "again" in what):
             raise TrajectoryError("line unreachable")
         moves.append((T, deadline, what))
 
     T_pre, T_place, T_back = np.eye(4), np.eye(4), np.eye(4)
     T_pre[2, 3], T_place[2, 3], T_back[2, 3] = 0.6, 0.5, 0.55
     place = PlacePlan(TOWER_XY, T_pre, T_place, T_back, np.zeros(7))
-    g = GraspPlan("cube4_static", "static", np.eye(4), np.eye(4), np.eye(4), np.zeros(7))
+    # the cycle's grasp was another block's (Recover placed the one found in hand)
+    g = GraspPlan("cube9_static", "static", np.eye(4), np.eye(4), np.eye(4), np.zeros(7))
     skills = SimpleNamespace(time=lambda: 50.0, move_line=move_line,
                              look=lambda: looks.pop(0) if looks else [])
     cycle = SimpleNamespace(grasp=g, place=place)
@@ -1637,3 +1638,15 @@ def test_scan_stops_when_the_cycle_does_not_fit_in_the_match():
     c, _, _ = _scan_context(targets=["cube4_static"], match_end=35.0)
     assert scan(c) == "stop" and c.cycle is None
     assert c.bb.stop_reason == "no time for a cycle on cube4_static: needs 9.5 s, 5.0 s left"
+
+
+def test_a_higher_look_out_of_reach_still_measures_the_tower():
+    """When the look again from higher cannot be planned, the tower is measured from what
+    was seen (here nothing: one block higher, unmeasured)."""
+    from states.actions import retreat
+
+    a = Settings().arena
+    c, moves, _ = _tower_context(3, [], again_fails=True)
+    assert retreat(c) == "ok" and [m[2] for m in moves] == ["retreat"]
+    assert c.bb.tower_height == pytest.approx(4 * a.block_size)
+    assert c.bb.tower_blocks == ["cube4_static"] and c.cycle is None
