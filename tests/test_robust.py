@@ -1446,9 +1446,11 @@ def test_the_descent_is_a_labelled_line_within_the_deadline_timed_for_a_moving_b
     skills = SimpleNamespace(
         move_line=lambda T, d, what: moves.append((T, d, what)),
         move_line_at=lambda T, t, d, what: moves.append((T, t, d, what)))
-    c = SimpleNamespace(cycle=SimpleNamespace(grasp=g), skills=skills, deadline=75.0, bb=None,
-                        strategy=SimpleNamespace(pregrasp_look=lambda bb, plan: False))
-    assert descend(c) == "ok"
+    asked = []
+    c = SimpleNamespace(cycle=SimpleNamespace(grasp=g), skills=skills, deadline=75.0,
+                        bb=SimpleNamespace(), strategy=SimpleNamespace(
+                            pregrasp_look=lambda bb, plan: asked.append((bb, plan)) and False))
+    assert descend(c) == "ok" and asked == ([(c.bb, g)] if moving else [])
     assert moves == ([(g.T_grasp, 70.0, 75.0, "timed descent")] if moving
                      else [(g.T_grasp, 75.0, "descend")])
 
@@ -1572,9 +1574,12 @@ def _scan_context(stop="", dynamic_first=False, go_dynamic=False, targets=(), ik
             raise kinematics.IKError("out of reach")
         return np.zeros(7)
 
+    def asked(value):  # the strategy's answer, once it is asked about this blackboard
+        return lambda bb_: value if bb_ is bb else pytest.fail("asked about another board")
+
     strategy = SimpleNamespace(
-        should_stop=lambda bb_: stop, dynamic_first=lambda bb_: dynamic_first,
-        go_dynamic=lambda bb_: go_dynamic, scan_poses=lambda: [np.zeros(7)], scan_frames=2,
+        should_stop=asked(stop), dynamic_first=asked(dynamic_first),
+        go_dynamic=asked(go_dynamic), scan_poses=lambda: [np.zeros(7)], scan_frames=2,
         choose_target=lambda bb_: next((t for t in targets if t not in bb_.skipped), None),
         grasp=lambda bb_, d: plans[d.name], cycle_margin=1.0, cycle_margin_s=2.0,
         place=lambda bb_, kind: PlacePlan((0.5, 0.1), pose * 5, pose * 6, pose * 7, np.zeros(7)))
@@ -1650,3 +1655,38 @@ def test_a_higher_look_out_of_reach_still_measures_the_tower():
     assert retreat(c) == "ok" and [m[2] for m in moves] == ["retreat"]
     assert c.bb.tower_height == pytest.approx(4 * a.block_size)
     assert c.bb.tower_blocks == ["cube4_static"] and c.cycle is None
+
+
+def test_a_rescan_after_a_tall_tower_leaves_level_toward_the_first_scan_pose():
+    """After a place that rose to its pre-place height, the rescan's hand first goes level
+    toward the first scan pose (its FK), within the deadline."""
+    from states.actions import scan
+
+    c, calls, _ = _scan_context(targets=["cube4_static"])
+    lines = []
+    c.leave_level = True
+    c.skills.move_line = lambda T, d, what: lines.append((T[:2, 3].round(4).tolist(), d, what))
+    assert scan(c) == "found" and c.leave_level is False
+    xy = kinematics.forward(np.zeros(7))[:2, 3].round(4).tolist()
+    assert lines == [(xy, 50.0, "away from the tower, level")]
+
+
+def test_the_transit_is_a_labelled_joint_move_to_the_pre_place_within_the_deadline():
+    """Transit asks the strategy for the place of the block in hand's kind and makes one
+    labelled joint move to its pre-place's IK (seeded by the plan's), within the deadline."""
+    from states.actions import transit
+    from states.strategy import PlacePlan
+
+    moves, kinds = [], []
+    place = PlacePlan((0.5, 0.1), np.eye(4) * 5, np.eye(4) * 6, np.eye(4) * 7, np.full(7, 0.1))
+    q_pre = np.full(7, 0.2)
+    g = SimpleNamespace(name="cube4_static", kind="static")
+    skills = SimpleNamespace(
+        ik=lambda T, seed: q_pre if T is place.T_preplace and seed is place.q_seed
+        else pytest.fail(), move_joints=lambda q, d, what: moves.append((q, d, what)))
+    c = SimpleNamespace(bb=SimpleNamespace(), skills=skills, deadline=66.0,
+                        cycle=SimpleNamespace(grasp=g, place=None),
+                        strategy=SimpleNamespace(place=lambda bb, kind: kinds.append(kind)
+                                                 or place))
+    assert transit(c) == "ok" and kinds == ["static"] and c.cycle.place is place
+    assert moves == [(q_pre, 66.0, "transit")]
