@@ -1581,8 +1581,10 @@ def _scan_context(stop="", dynamic_first=False, go_dynamic=False, targets=(), ik
         should_stop=asked(stop), dynamic_first=asked(dynamic_first),
         go_dynamic=asked(go_dynamic), scan_poses=lambda: [np.zeros(7)], scan_frames=2,
         choose_target=lambda bb_: next((t for t in targets if t not in bb_.skipped), None),
-        grasp=lambda bb_, d: plans[d.name], cycle_margin=1.0, cycle_margin_s=2.0,
-        place=lambda bb_, kind: PlacePlan((0.5, 0.1), pose * 5, pose * 6, pose * 7, np.zeros(7)))
+        grasp=lambda bb_, d: plans[d.name] if bb_ is bb else pytest.fail("another board"),
+        cycle_margin=1.0, cycle_margin_s=2.0,
+        place=lambda bb_, kind: calls.append(("place", kind))
+        or PlacePlan((0.5, 0.1), pose * 5, pose * 6, pose * 7, np.zeros(7)))
     skills = SimpleNamespace(
         time=lambda: 30.0, q=lambda: np.zeros(7), ik=ik, joint_duration=lambda a, b: 1.0,
         gripper_duration=lambda: 0.5,
@@ -1615,7 +1617,8 @@ def test_scan_looks_anew_names_the_blocks_gone_and_plans_a_cycle_on_the_target()
     c, calls, plans = _scan_context(targets=["cube5_static", "cube4_static"],
                                     ik_fails={"cube5_static"})
     assert scan(c) == "found"
-    assert calls == [("scan", 1, 2, 50.0)] and c.bb.rescan is False and c.bb.now == 30.0
+    assert calls == [("scan", 1, 2, 50.0), ("place", "static")]  # the cycle's place: static
+    assert c.bb.rescan is False and c.bb.now == 30.0
     assert [f.reason for f in c.bb.failures] == [
         "cube6_static went missing", "cube5_static skipped: IKError: out of reach"]
     assert c.bb.skipped == {"cube5_static"}
