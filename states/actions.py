@@ -29,10 +29,6 @@ DESCENT_SLACK_S = 1.2
 # [m] a look from the pre-grasp may move a turntable grasp this far (the open fingers clear a
 # centred block by 11 mm); further, the look and the track disagree: the intercept is skipped
 PREGRASP_SHIFT_MAX = 0.015
-
-
-class TrackMismatch(RuntimeError):
-    """A turntable block's look from the pre-grasp disagrees with its track."""
 INTERCEPT_GUESS_S = 0.6  # [s] first guess of the move to a pre-grasp and of the descent
 INTERCEPT_ROUNDS = 3  # [1] rounds of settling an intercept's timing
 # [m] a turntable pre-grasp is entered straight down from this much above it: the joint move
@@ -47,6 +43,10 @@ MAX_HELD_RECOVERIES = 2  # [1] Recover tries to place a held block this often be
 CLOSE_LOOK_FRAMES = 2  # [frames] of a static block's second look, before its final descent
 STALL_RATIO = 0.6  # [1] a turntable measured turning slower than this share of its configured
 # speed (and surely so: by 3 sigma) has stalled (something presses on it)
+
+
+class TrackMismatch(RuntimeError):
+    """A turntable block's look from the pre-grasp disagrees with its track."""
 
 
 @dataclass
@@ -302,10 +302,10 @@ def _look_from_pregrasp(c: Context, g: GraspPlan) -> GraspPlan:
     """A turntable block seen once more from the pre-grasp, just before the timed descent:
     the grasp moves by the change this look makes to the block's predicted position at the
     grasp time (horizontally). The lift stays: the intercept found it reachable, and at the
-    edge of reach a lift moved by 1.3 mm was not (red seed 17, hardware). The intercept was planned from the watching
-    pose's track, 3-5 s ahead; the table's speed varies (realism.turntable_speed_wobble), and
-    under the hardware profile the block came in up to 11 mm behind that prediction, a finger
-    onto its top edge (red seed 17: an open finger clears a centred block by 11 mm).
+    edge of reach a lift moved by 1.3 mm was not (red seed 17, hardware). The intercept was
+    planned from the watching pose's track, 3-5 s ahead; the table's speed varies, and under
+    the hardware profile the block came in up to 11 mm behind that prediction, a finger onto
+    its top edge (red seed 17: an open finger clears a centred block by 11 mm).
     Unchanged when the look does not see the block; a change over PREGRASP_SHIFT_MAX, where
     the look and the track disagree by more than the fingers' clearance, raises
     TrackMismatch (the intercept is skipped). The record goes to the close looks."""
@@ -323,7 +323,7 @@ def _look_from_pregrasp(c: Context, g: GraspPlan) -> GraspPlan:
     record["shift_mm"] = round(1000 * float(np.hypot(*d)), 2)
     if float(np.hypot(*d)) > PREGRASP_SHIFT_MAX:
         raise TrackMismatch(f"the look from the pre-grasp puts {g.name} "
-                         f"{1000 * float(np.hypot(*d)):.0f} mm from its track")
+                            f"{1000 * float(np.hypot(*d)):.0f} mm from its track")
     T_grasp = g.T_grasp.copy()
     T_grasp[:2, 3] += d
     g = dataclasses.replace(g, T_grasp=T_grasp)
