@@ -320,10 +320,11 @@ def _look_from_pregrasp(c: Context, g: GraspPlan) -> GraspPlan:
     if not seen:
         return g
     d = sk.perception.predict(g.name, g.t_arrive)[0][:2, 3] - before
-    record["shift_mm"] = round(1000 * float(np.hypot(*d)), 2)
-    if float(np.hypot(*d)) > PREGRASP_SHIFT_MAX:
+    shift = float(np.hypot(*d))  # [m]
+    record["shift_mm"] = round(1000 * shift, 2)
+    if shift > PREGRASP_SHIFT_MAX:
         raise TrackMismatch(f"the look from the pre-grasp puts {g.name} "
-                            f"{1000 * float(np.hypot(*d)):.0f} mm from its track")
+                            f"{1000 * shift:.0f} mm from its track")
     T_grasp = g.T_grasp.copy()
     T_grasp[:2, 3] += d
     g = dataclasses.replace(g, T_grasp=T_grasp)

@@ -954,6 +954,7 @@ def test_recover_forgets_the_cycle():
 def _pregrasp_context(shift_m: float, seen: bool = True, tracked: bool = True):
     """A context for the look from the pre-grasp: a turntable block whose predicted position
     at the grasp time moves by shift_m [m] along base y once the look's frame is in."""
+    from states.actions import Cycle
     from states.strategy import GraspPlan
 
     looked = []
@@ -977,7 +978,7 @@ def _pregrasp_context(shift_m: float, seen: bool = True, tracked: bool = True):
     skills = SimpleNamespace(time=lambda: 58.51234, look=look,
                              perception=SimpleNamespace(predict=predict))
     bb = SimpleNamespace(close_looks=[], grasp=g)
-    cycle = dataclasses.make_dataclass("Cycle", ["grasp"])(g)  # replaced, as the real one
+    cycle = Cycle(g, np.zeros(7), 0.0)
     return SimpleNamespace(bb=bb, skills=skills, cycle=cycle), g, looked
 
 
@@ -1038,6 +1039,7 @@ def _close_look_context(distance=0.18, ik_ok=True, frames=None, leave_level=Fals
     """A context for `_look_close`: a static block seen by the scan at (0.5, 0.2), its grasp
     top-down turned 30 deg; each look returns the next of `frames` (lists of detections);
     every call recorded. The clock reads 12.34567 s."""
+    from states.actions import Cycle
     from states.blackboard import Detection
     from states.strategy import GraspPlan
 
@@ -1080,7 +1082,7 @@ def _close_look_context(distance=0.18, ik_ok=True, frames=None, leave_level=Fals
         look=lambda: frames.pop(0) if frames else [],
         perception=SimpleNamespace(T_ee_camera=panda.T_EE_CAMERA))
     bb = SimpleNamespace(detections={"cube4_static": scan}, close_looks=[], grasp=g)
-    cycle = dataclasses.make_dataclass("Cycle", ["grasp", "q_pregrasp"])(g, np.zeros(7))
+    cycle = Cycle(g, np.zeros(7), 0.0)
     c = SimpleNamespace(bb=bb, skills=skills, cycle=cycle, leave_level=leave_level,
                         deadline=44.0, strategy=SimpleNamespace(close_look=close_look,
                                                                 grasp=grasp_from))
