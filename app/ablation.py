@@ -10,6 +10,7 @@ error: the median over the matches of each match's median and of each match's p9
 from __future__ import annotations
 
 import statistics
+from pathlib import Path
 from typing import Any, Callable
 
 from app import eval as evaluation
@@ -63,12 +64,18 @@ def _with(settings: Settings, values: dict[str, Any]) -> Settings:
 
 
 def run(settings: Settings, seeds: range, workers: int,
-        worker: Callable[[str, int], dict[str, Any]] | None = None) -> dict[str, Any]:
+        worker: Callable[[str, int], dict[str, Any]] | None = None,
+        reports: Path | None = None) -> dict[str, Any]:
     """Every variant's eval over the same seeds; returns {"variants": {name: eval JSON},
-    "table": [one row per variant]}."""
+    "table": [one row per variant]}. With `reports` (an existing folder), each match's run
+    report goes to its variant's subfolder there (REPORTS/VARIANT/TEAM_seedN.json): the
+    variants play the same seeds."""
     results = {}
     for name, s in variants(settings).items():
-        kwargs = {} if worker is None else {"worker": worker}
+        kwargs: dict[str, Any] = {} if worker is None else {"worker": worker}
+        if reports is not None:
+            kwargs["reports"] = reports / name
+            kwargs["reports"].mkdir(exist_ok=True)
         results[name] = evaluation.run(s, seeds, workers, **kwargs)
         if results[name].get("interrupted"):  # Ctrl-C: the eval kept its rows, we stop
             raise KeyboardInterrupt

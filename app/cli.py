@@ -89,10 +89,7 @@ def _dispatch(args: argparse.Namespace) -> int:
         if getattr(args, "ablate", False):
             if args.engine != "local" or args.address is not None:
                 raise UsageError("--ablate runs on --engine local only")
-            if reports is not None:
-                raise UsageError("--reports: not with --ablate (its variants play the same "
-                                 "seeds)")
-            return run_ablation(settings, args.seeds, args.workers or 1, out)
+            return run_ablation(settings, args.seeds, args.workers or 1, out, reports)
         return run_eval(settings, args.seeds, args.workers, out, args.engine, args.address,
                         reports)
     if command == "tune":
@@ -230,8 +227,10 @@ def run_eval(settings: Settings, seeds: range, workers: int | None, out: Path,
     return EXIT_INTERRUPTED if result.get("interrupted") else EXIT_OK
 
 
-def run_ablation(settings: Settings, seeds: range, workers: int, out: Path) -> int:
-    """The eval of the nominal arena, each realism effect alone and all (app.ablation)."""
+def run_ablation(settings: Settings, seeds: range, workers: int, out: Path,
+                 reports: Path | None = None) -> int:
+    """The eval of the nominal arena, each realism effect alone and all (app.ablation); with
+    `reports`, each match's run report in the folder's subfolder of its variant."""
     from app import ablation
 
     try:
@@ -239,7 +238,9 @@ def run_ablation(settings: Settings, seeds: range, workers: int, out: Path) -> i
     except ablation.AblationError as exc:
         raise UsageError(str(exc)) from None
     print(f"ablation: {len(variants)} variants x {len(seeds)} seeds", file=sys.stderr)
-    result = ablation.run(settings, seeds, workers)
+    if reports is not None:
+        reports.mkdir(exist_ok=True)
+    result = ablation.run(settings, seeds, workers, reports=reports)
     write_json_atomic(out, result)
     print(ablation.table(result))
     return 0
@@ -423,7 +424,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", metavar="FILE", required=True, help="eval JSON (written at the end)")
     p.add_argument("--reports", metavar="DIR", default=None,
                    help="also write each match's run report there, as TEAM_seedN.json (the "
-                        "folder is made if missing; with Ray, on each node's disk)")
+                        "folder is made if missing; with Ray, on each node's disk; with --ablate, "
+                        "in one subfolder per variant)")
     p.add_argument("--ablate", action="store_true",
                    help="play the nominal arena, each realism effect alone and all together; "
                         "print the table")

@@ -141,8 +141,8 @@ def test_eval_arguments_are_checked(capsys, no_app_env, tmp_path):
 
 
 def test_eval_reports_folder_is_checked_before_any_match(capsys, no_app_env, tmp_path):
-    """--reports names a folder: a file there, a missing parent folder, or --ablate beside it
-    fails up front with one line naming --reports, and nothing is written or made."""
+    """--reports names a folder: a file there or a missing parent folder fails up front with
+    one line naming --reports, and nothing is written or made."""
     out = str(tmp_path / "eval.json")
     a_file = tmp_path / "taken"
     a_file.write_text("x")
@@ -152,8 +152,8 @@ def test_eval_reports_folder_is_checked_before_any_match(capsys, no_app_env, tmp
                       "--reports", str(tmp_path / "no" / "reports"))
     assert "--reports" in msg and "does not exist" in msg
     msg = _main_error(capsys, "eval", "--seeds", "0:2", "--out", out, "--ablate",
-                      "--profile", "hardware", "--reports", str(tmp_path / "reports"))
-    assert "--reports" in msg and "--ablate" in msg
+                      "--profile", "hardware", "--reports", str(tmp_path / "no" / "reports"))
+    assert "--reports" in msg and "does not exist" in msg
     assert [p.name for p in tmp_path.iterdir()] == ["taken"]
 
 

@@ -586,6 +586,32 @@ def test_ablation_varies_one_effect_at_a_time_and_tabulates():
         ablation.variants(Settings())
 
 
+def test_ablation_reports_go_to_one_folder_per_variant(tmp_path):
+    """With `reports`, each variant's matches get their own subfolder (the variants play the
+    same seeds, so one folder would keep only the last variant's reports)."""
+    from app import ablation
+
+    seen: dict[str, set] = {}
+
+    def fake(blob: str, seed: int, reports: str | None = None) -> dict:
+        r = Settings.model_validate_json(blob).realism
+        key = "all" if r.profile == "hardware" else (
+            "nominal" if r == RealismSettings() else "effect")
+        seen.setdefault(key, set()).add(reports)
+        return {"seed": seed, "team": "blue", "strategy": "seed", "score": 1000,
+                "stacked": {}, "elapsed_s": 1.0, "wall_s": 1.0, "safety": {"violations": 0},
+                "profile": r.profile, "error": None, "perception": {}}
+
+    s = _hardware(0)
+    ablation.run(s, range(0, 2), 1, worker=fake, reports=tmp_path)
+    names = set(ablation.variants(s))
+    assert {p.name for p in tmp_path.iterdir()} == names
+    assert all(p.is_dir() for p in tmp_path.iterdir())
+    assert seen["nominal"] == {str(tmp_path / "nominal")}
+    assert seen["all"] == {str(tmp_path / "all")}
+    assert len(seen["effect"]) == len(names) - 2, "one folder per effect"
+
+
 def test_head_to_head_each_robot_has_its_own_hardware_camera_calibration():
     """Under the hardware profile the opponent's camera error is its own team's calibration;
     the world's effects are shared."""
