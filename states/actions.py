@@ -21,7 +21,7 @@ from settings.model import Settings
 from states import calibration
 from states.blackboard import Blackboard
 from states.skills import LateError, Skills
-from states.strategy import DynamicPlan, GraspPlan, PlacePlan, Strategy
+from states.strategy import STATIC_BLOCKS, DynamicPlan, GraspPlan, PlacePlan, Strategy
 
 # [s] DynamicWait hands over to Approach this long before the timed descent must start
 # (Approach opens the fingers, already open, which takes a gripper command's time).
@@ -180,6 +180,12 @@ def scan(c: Context) -> str:
         if poses:
             _leave_tower(c, kinematics.forward(poses[0]))
         bb.detections = dict(sk.scan(poses, st.scan_frames, c.deadline))
+        for _ in range(st.scan_retries):
+            accounted = _static_accounted(c)
+            if accounted >= STATIC_BLOCKS:
+                break
+            _fail(c, f"scanning again: {accounted} of the {STATIC_BLOCKS} static blocks seen")
+            bb.detections = dict(sk.scan(poses, st.scan_frames, c.deadline))
         bb.now = sk.time()
         bb.rescan = False
         for name in sorted(known - set(bb.detections) - set(bb.tower_blocks) - bb.skipped):
@@ -207,6 +213,15 @@ def scan(c: Context) -> str:
         c.cycle = Cycle(grasp, q_pre, estimate)
         bb.target, bb.grasp, bb.cycle_estimate_s = name, grasp, estimate
         return "found"
+
+
+def _static_accounted(c: Context) -> int:
+    """[blocks] of the team's static blocks seen by the scan, on the tower or given up (names
+    as the course gives them: cube{N}_static)."""
+    bb = c.bb
+    seen = {n for n, d in bb.detections.items() if d.kind == "static"}
+    placed = {n for n in bb.tower_blocks if n.endswith("_static")}
+    return len(seen | placed | bb.skipped)
 
 
 # -- Grasp (both phases) ------------------------------------------------------------------

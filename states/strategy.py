@@ -68,6 +68,8 @@ class DynamicPlan:
     idle_wait_s: float = 4.0
 
 
+STATIC_BLOCKS = 4  # [blocks] per team on its static platform (DESIGN section 1: a 2 x 2 grid)
+
 # (name, t) -> T_base_block: a turntable block's predicted pose at backend time t [s]
 Predictor = Callable[[str, float], np.ndarray]
 
@@ -112,6 +114,10 @@ class Strategy(ABC):
     cycle_margin: float = 1.25  # [1] factor on a cycle's planned duration before starting it
     cycle_margin_s: float = 3.0  # [s] added to that (gripper settling, camera, planning)
     scan_frames: int = 2  # [frames] per scan pose (perception confirms a block over 2 frames)
+    # [scans] more scans while one of the team's STATIC_BLOCKS is neither seen, on the tower
+    # nor given up (a tag missed in one of a scan's two frames leaves its block
+    # unconfirmed, and a block never seen is never taken). By default none: the course's scan.
+    scan_retries: int = 0
     tower_frames: int = 1  # [frames] looking at the tower after a place
 
     def __init__(self, settings: Settings):

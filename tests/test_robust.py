@@ -551,10 +551,13 @@ def test_an_unplannable_intercept_is_recorded_and_the_block_watched_on(monkeypat
     s = _settings(static_only=False, duration=200.0)
     world = FakeWorld({"cube8_dynamic": ring_block(-70.0, 0.4)}, turntable_xy=TURNTABLE_XY)
     result = run_match(FakeRobot(world), FakePerception(world), s, get_strategy("tower")(s), 200.0)
-    reasons = [f["reason"] for f in result.failures]
+    # this world has no static block: the tower's scan looks twice more for its four first
+    scans = [f for f in result.failures if f["state"] == "Static_Scan"]
+    assert [f["reason"] for f in scans] == ["scanning again: 0 of the 4 static blocks seen"] * 2
+    reasons = [f["reason"] for f in result.failures if f not in scans]
     assert reasons[0] == ("intercept of cube8_dynamic unplannable: TrajectoryError: no path "
                           "(test)"), reasons
-    assert result.failures[0]["state"] == "Dynamic_DynamicWait"
+    assert result.failures[len(scans)]["state"] == "Dynamic_DynamicWait"
     assert result.stacked["dynamic"] == 1 and len(calls) > 1
 
 
@@ -1553,10 +1556,11 @@ def test_an_approach_without_a_close_look_is_a_joint_move_after_leaving_the_towe
 
 
 def _scan_context(stop="", dynamic_first=False, go_dynamic=False, targets=(), ik_fails=(),
-                  rescan=True, match_end=240.0):
+                  rescan=True, match_end=240.0, scan_retries=0, scans=None):
     """A context for Scan: the strategy's stop reason, turn and targets (in order); IK fails
     for the grasps of the blocks named in `ik_fails`; joint moves 1 s each, grippers 0.5 s;
-    the scan sees cube4 and cube5 (cube6 was known before and is gone)."""
+    the scan sees cube4 and cube5 (cube6 was known before and is gone), or the `scans`'
+    names in turn (one list per scan)."""
     from states.blackboard import Blackboard, Detection
     from states.strategy import GraspPlan, PlacePlan
 
@@ -1582,7 +1586,7 @@ def _scan_context(stop="", dynamic_first=False, go_dynamic=False, targets=(), ik
     strategy = SimpleNamespace(
         should_stop=asked(stop), dynamic_first=asked(dynamic_first),
         go_dynamic=asked(go_dynamic), scan_poses=lambda: [np.zeros(7)], scan_frames=2,
-        choose_target=lambda bb_: next((t for t in targets if t not in bb_.skipped), None),
+        scan_retries=scan_retries, choose_target=lambda bb_: next((t for t in targets if t not in bb_.skipped), None),
         grasp=lambda bb_, d: plans[d.name] if bb_ is bb else pytest.fail("another board"),
         cycle_margin=1.0, cycle_margin_s=2.0,
         place=lambda bb_, kind: calls.append(("place", kind))
@@ -1592,7 +1596,7 @@ def _scan_context(stop="", dynamic_first=False, go_dynamic=False, targets=(), ik
         gripper_duration=lambda: 0.5,
         scan=lambda poses, frames, deadline: calls.append(("scan", len(poses), frames,
                                                            deadline))
-        or {n: det(n) for n in ("cube4_static", "cube5_static")})
+        or {n: det(n) for n in (scans.pop(0) if scans else ("cube4_static", "cube5_static"))})
     c = SimpleNamespace(bb=bb, strategy=strategy, skills=skills, deadline=50.0, cycle=None,
                         leave_level=False, model=SimpleNamespace(state="Static_Scan"))
     return c, calls, plans
@@ -1639,6 +1643,34 @@ def test_scan_with_no_target_left_turns_to_the_turntable_or_stops(go_dynamic, ou
     c.bb.detections = {"cube4_static": c.bb.detections["cube6_static"]}
     assert scan(c) == outcome and not calls
     assert c.bb.stop_reason == ("" if go_dynamic else "no static block left")
+
+
+def test_scan_looks_again_while_one_of_the_four_static_blocks_is_unaccounted_for():
+    """A scan that leaves one of the team's four static blocks neither seen, on the tower nor
+    given up scans again (saying how many it saw), up to the strategy's retries; a dynamic
+    block on the tower is not one of the four."""
+    from states.actions import scan
+
+    c, calls, _ = _scan_context(targets=["cube4_static"], scan_retries=2)
+    c.bb.tower_blocks, c.bb.skipped = ["cube9_dynamic"], {"cube7_static"}
+    assert scan(c) == "found"
+    assert [x for x in calls if x[0] == "scan"] == [("scan", 1, 2, 50.0)] * 3
+    assert [f.reason for f in c.bb.failures][:2] == [
+        "scanning again: 3 of the 4 static blocks seen"] * 2
+    # seen again: the retries end as soon as all four are accounted for
+    c, calls, _ = _scan_context(targets=["cube4_static"], scan_retries=2,
+                                scans=[["cube4_static"], ["cube4_static", "cube5_static"]])
+    c.bb.tower_blocks, c.bb.skipped = ["cube6_static"], {"cube7_static"}
+    assert scan(c) == "found"
+    assert [x for x in calls if x[0] == "scan"] == [("scan", 1, 2, 50.0)] * 2
+    assert [f.reason for f in c.bb.failures] == ["scanning again: 3 of the 4 static blocks seen"]
+    assert set(c.bb.detections) == {"cube4_static", "cube5_static"}
+    # all four at once: one scan; a strategy without retries scans once whatever it saw
+    c, calls, _ = _scan_context(targets=["cube4_static"], scan_retries=2)
+    c.bb.tower_blocks, c.bb.skipped = ["cube6_static"], {"cube7_static"}
+    assert scan(c) == "found" and [x[0] for x in calls].count("scan") == 1
+    c, calls, _ = _scan_context(targets=["cube4_static"], scan_retries=0)
+    assert scan(c) == "found" and [x[0] for x in calls].count("scan") == 1
 
 
 def test_scan_stops_when_the_cycle_does_not_fit_in_the_match():

@@ -212,6 +212,7 @@ class TowerStrategy(SeedStrategy):
 
     name = "tower"
     PARAMS = {**DYNAMIC_PARAMS, **TOWER_PARAMS}
+    scan_retries = 2  # a static block the scan missed is worth 2 s of frames: up to 580 points
 
     def __init__(self, settings):
         super().__init__(settings)
