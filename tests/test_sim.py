@@ -506,6 +506,25 @@ def test_fingers_let_go_of_a_block_turned_half_round_with_them():
     assert opened > panda.GRIPPER_MAX_WIDTH / 2 - OPEN_ATOL, f"fingers stopped at {opened:.4f} m"
 
 
+def test_a_gripper_command_is_done_when_the_fingers_are_still_or_both_grip_at_the_force():
+    """Still fingers are done; moving ones are done only when both push at the commanded
+    force (a turntable block squeezed while the disk turns rocks them); one finger pushing a
+    block along (the other not yet on it) or a zero force is not a grip."""
+    from app.sim.robot import GRIPPER_GRIP_FRACTION, GRIPPER_SETTLE_SPEED, fingers_done
+
+    def st(v, f):  # PyBullet's (position, velocity, reactions, applied force)
+        return (0.025, v, (0.0,) * 6, f)
+
+    slow, fast = 0.9 * GRIPPER_SETTLE_SPEED, 3 * GRIPPER_SETTLE_SPEED
+    at, under = -GRIPPER_GRIP_FRACTION * 20.0, -0.9 * GRIPPER_GRIP_FRACTION * 20.0
+    assert fingers_done([st(slow, 0.0), st(-slow, 0.0)], 20.0)
+    assert not fingers_done([st(slow, 0.0), st(-fast, 0.0)], 20.0)
+    assert fingers_done([st(fast, at), st(-fast, -20.0)], 20.0)
+    assert not fingers_done([st(fast, at), st(-fast, under)], 20.0)
+    assert not fingers_done([st(fast, -20.0), st(fast, -0.5)], 20.0)
+    assert not fingers_done([st(fast, 0.0), st(fast, 0.0)], 0.0)
+
+
 def test_every_gripper_command_forgets_the_fingers_contacts_first():
     """SimRobot.gripper (both backends' fingers: franka-sim drives it too) clears the fingers'
     cached contacts with the blocks they touch before it moves them; recorded, not stubbed:

@@ -46,6 +46,9 @@ START_TOL = 0.05  # [rad] a trajectory must start this close to the measured con
 GRIPPER_SETTLE_SPEED = 1e-3  # [m/s] finger speed under which the gripper has settled
 GRIPPER_SETTLE_S = 0.05  # [s] the fingers must stay settled this long
 GRIPPER_MIN_S = 0.05  # [s] before settling may be declared (the motor needs to start)
+# [1] both finger motors at this share of the commanded force: blocked on an object, the grasp
+# is made (the Franka's grasp ends there) even while the squeezed block still rocks them
+GRIPPER_GRIP_FRACTION = 0.95
 PANDA_LIMITS = Limits.scaled(1.0, 1.0, 1.0)  # the robot's own limits; settings only scale down
 FLOW_STRIDE = 4  # [px] motion blur's flow is computed on this grid, then interpolated
 MAX_CHARGE_S = 30.0  # [s] one charge is capped: a debugger pause must not end the match
@@ -73,6 +76,19 @@ def _backend_call(method):
 
     return wrapper
 
+
+
+def fingers_done(states, force: float) -> bool:
+    """Whether a gripper command is done now, from the two fingers' PyBullet joint states
+    (position, velocity, reactions, applied force): both still, or both pushing at the
+    commanded force (blocked on a block). A turntable block squeezed while the disk turns under
+    it rocks the fingers at a few mm/s for as long as it is held, tilting in the grasp: waiting
+    for still fingers kept the hand down for up to 1.9 s (median 0.43 s). The two longest of 336
+    such closes (in an ablation of blue seeds 4-7) were its two matches whose block hung tilted
+    44 degrees in the hand at the tower and fell off at its release."""
+    if max(abs(st[1]) for st in states) <= GRIPPER_SETTLE_SPEED:
+        return True
+    return force > 0 and min(abs(st[3]) for st in states) >= GRIPPER_GRIP_FRACTION * force
 
 class SimRobot:
     """A team's Panda in `world`, implementing app.robot.Robot.
@@ -249,7 +265,8 @@ class SimRobot:
         """Drive both fingers to width/2 with at most `force` [N] each, at robot.gripper_speed.
 
         Closing on a block wider than `width` stops at the block and squeezes it with `force`
-        (as the Franka's grasp): command a width below the block's to grasp it.
+        (as the Franka's grasp): command a width below the block's to grasp it. The command
+        returns once the fingers are done (`fingers_done`) or at the deadline.
         """
         width = float(np.clip(width, 0.0, panda.GRIPPER_MAX_WIDTH))
         force = float(np.clip(force, 0.0, 70.0))
@@ -262,8 +279,7 @@ class SimRobot:
         while self._now() < deadline:
             yield from self._step(self.substeps)
             states = self.p.getJointStates(self.body, FINGER_JOINTS)
-            moving = max(abs(s[1]) for s in states) > GRIPPER_SETTLE_SPEED
-            if moving or self._now() - t_start < GRIPPER_MIN_S:
+            if not fingers_done(states, force) or self._now() - t_start < GRIPPER_MIN_S:
                 settled_since = None
             elif settled_since is None:
                 settled_since = self._now()
