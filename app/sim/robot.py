@@ -77,7 +77,6 @@ def _backend_call(method):
     return wrapper
 
 
-
 def fingers_done(states, force: float) -> bool:
     """Whether a gripper command is done now, from the two fingers' PyBullet joint states
     (position, velocity, reactions, applied force): both still, or both pushing at the
@@ -89,6 +88,7 @@ def fingers_done(states, force: float) -> bool:
     if max(abs(st[1]) for st in states) <= GRIPPER_SETTLE_SPEED:
         return True
     return force > 0 and min(abs(st[3]) for st in states) >= GRIPPER_GRIP_FRACTION * force
+
 
 class SimRobot:
     """A team's Panda in `world`, implementing app.robot.Robot.
