@@ -29,6 +29,13 @@ DESCENT_SLACK_S = 1.2
 # [m] a look from the pre-grasp may move a turntable grasp this far (the open fingers clear a
 # centred block by 11 mm); further, the look and the track disagree: the intercept is skipped
 PREGRASP_SHIFT_MAX = 0.015
+# [s] the look from the pre-grasp waits until this long before the timed descent starts. The
+# wrist camera sits 5 cm off the TCP axis, so from the pre-grasp a block at its grasp point
+# shows 146 px below the image centre (of 224); a look at the handover, 1-1.5 s earlier, saw
+# it 15-20 mm upstream, and where the ring runs toward the hand side that is the image's
+# lower edge (predicted at v 414-445 of 448: unseen, 1 look in 8; seen up to v 407). Later,
+# it is half as far upstream, and the track's prediction is for a shorter horizon.
+PREGRASP_LOOK_LEAD_S = 0.35
 INTERCEPT_GUESS_S = 0.6  # [s] first guess of the move to a pre-grasp and of the descent
 INTERCEPT_ROUNDS = 3  # [1] rounds of settling an intercept's timing
 # [m] a turntable pre-grasp is entered straight down from this much above it: the joint move
@@ -315,12 +322,19 @@ def descend(c: Context) -> str:
 
 def _look_from_pregrasp(c: Context, g: GraspPlan) -> GraspPlan:
     """A turntable block seen once more from the pre-grasp, just before the timed descent:
-    the grasp moves by the change this look makes to the block's predicted position at the
-    grasp time (horizontally). The lift stays: the intercept found it reachable, and at the
-    edge of reach a lift moved by 1.3 mm was not (red seed 17, hardware). The intercept was
-    planned from the watching pose's track, 3-5 s ahead; the table's speed varies, and under
-    the hardware profile the block came in up to 11 mm behind that prediction, a finger onto
-    its top edge (red seed 17: an open finger clears a centred block by 11 mm).
+    the grasp moves (horizontally) from the track's predicted position at the grasp time to
+    this frame's own, turned on to the grasp time (perception.predict_from). The track takes
+    the one new frame in among a dozen seconds of them, or drops it as an outlier: hardware
+    red seed 10's block, 12 mm off, moved its prediction by 2.75 mm, and the hand came down
+    on it.
+
+    The lift stays: the intercept found it reachable, and at the edge of reach a lift moved
+    by 1.3 mm was not (red seed 17, hardware). The intercept was planned from the watching
+    pose's track, 3-5 s ahead; the table's speed varies, and under the hardware profile the
+    block came in up to 11 mm behind that prediction, a finger onto its top edge (red seed
+    17: an open finger clears a centred block by 11 mm). The frame is taken
+    PREGRASP_LOOK_LEAD_S before the descent starts, not at once (see there).
+
     Unchanged when the look does not see the block; a change over PREGRASP_SHIFT_MAX, where
     the look and the track disagree by more than the fingers' clearance, raises
     TrackMismatch (the intercept is skipped). The record goes to the close looks."""
@@ -329,12 +343,15 @@ def _look_from_pregrasp(c: Context, g: GraspPlan) -> GraspPlan:
         before = sk.perception.predict(g.name, g.t_arrive)[0][:2, 3]
     except (KeyError, ValueError):
         return g
-    seen = any(d.name == g.name for d in sk.look())
-    record = {"block": g.name, "t": round(sk.time(), 3), "seen": seen, "from": "pre-grasp"}
+    t_descent = g.t_arrive - sk.line_duration(sk.q(), g.T_grasp)
+    sk.wait_until(t_descent - PREGRASP_LOOK_LEAD_S, c.deadline)
+    seen = next((d for d in sk.look() if d.name == g.name), None)
+    record = {"block": g.name, "t": round(sk.time(), 3), "seen": seen is not None,
+              "from": "pre-grasp"}
     bb.close_looks.append(record)
-    if not seen:
+    if seen is None:
         return g
-    d = sk.perception.predict(g.name, g.t_arrive)[0][:2, 3] - before
+    d = sk.perception.predict_from(seen, g.t_arrive)[:2, 3] - before
     shift = float(np.hypot(*d))  # [m]
     record["shift_mm"] = round(1000 * shift, 2)
     if shift > PREGRASP_SHIFT_MAX:

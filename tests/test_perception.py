@@ -287,6 +287,34 @@ def test_turntable_blocks_are_fused_in_the_rotating_frame():
     assert _errors(T_pred, truth)[0] < REST_POS_TOL
 
 
+def test_one_detection_turned_on_says_where_the_block_is_now_not_where_its_track_says():
+    """predict_from turns a single frame's detection on at the measured speed: a block seen
+    12 mm further along the ring than its track of 6 s put it is predicted there, 1 s on,
+    while the track's own prediction stays put (its fit drops the frame as an outlier)."""
+    arena = ArenaSettings()
+    centre = np.array([0.0, -arena.base_world_y])
+    P = Perception(arena, "blue")
+    T0 = _resting((0.0, 0.0), 0.2, 0)
+    r, a0, w = 0.2413, 1.3, arena.turntable_speed
+
+    def on_ring(a):
+        T = T0.copy()
+        T[:3, :3] = rot_z(a) @ T0[:3, :3]
+        T[:2, 3] = centre + r * np.array([math.cos(a), math.sin(a)])
+        return T
+
+    for t in np.arange(0.0, 6.01, 0.25):
+        P.update(synth.frame({9: on_ring(a0 + w * t)}, _view(on_ring(a0 + w * t)[:3, 3], 0.4,
+                                                              20.0, 0.5), t=float(t)))
+    late = 0.012 / r  # [rad] the block 12 mm further on than its track
+    seen = on_ring(a0 + late + w * 6.5)
+    (d,) = P.update(synth.frame({9: seen}, _view(seen[:3, 3], 0.4, 20.0, 0.5), t=6.5))
+    truth = on_ring(a0 + late + w * 7.5)
+    assert _errors(P.predict_from(d, 7.5), truth)[0] < REST_POS_TOL
+    tracked, _ = P.predict("cube9_dynamic", 7.5)
+    assert _errors(tracked, truth)[0] > 0.010, "the track does not follow one new frame"
+
+
 def test_blocks_on_the_opponent_platform_are_refined_but_not_confirmed():
     """A block resting on the other team's platform is pinned to its height, yet not ours."""
     xy = (0.562, -(0.169 + 2 * ARENA.base_world_y))  # red's static platform, blue robot-local

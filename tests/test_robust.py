@@ -955,50 +955,69 @@ def test_recover_forgets_the_cycle():
 
 
 def _pregrasp_context(shift_m: float, seen: bool = True, tracked: bool = True):
-    """A context for the look from the pre-grasp: a turntable block whose predicted position
-    at the grasp time moves by shift_m [m] along base y once the look's frame is in."""
+    """A context for the look from the pre-grasp: a turntable block whose track predicts it
+    at (0.6, 0.3) at the grasp time, and whose look's own frame, turned on to the grasp time,
+    puts it shift_m [m] further along base y. The timed descent takes 0.5 s; `events` lists
+    the waits and looks in order."""
     from states.actions import Cycle
     from states.strategy import GraspPlan
 
-    looked = []
+    events = []
     T_grasp, T_lift = np.eye(4), np.eye(4)
     T_grasp[:3, 3], T_lift[:3, 3] = (0.6, 0.3, 0.25), (0.6, 0.3, 0.41)
     g = GraspPlan("cube10_dynamic", "dynamic", np.eye(4), T_grasp, T_lift, np.zeros(7),
                   t_arrive=60.0)
+    q_now = np.full(7, 0.1)
+    detection = SimpleNamespace(name=g.name, t=59.1, T_base_block=np.eye(4))
 
-    def predict(name, t):
+    def predict(name, t):  # the track's prediction: one new frame hardly moves it
         if not tracked:
             raise KeyError(name)
         assert name == g.name and t == 60.0, (name, t)
         T = np.eye(4)
-        T[:3, 3] = (0.6, 0.3 + (shift_m if looked else 0.0), 0.225)
+        T[:3, 3] = (0.6, 0.3, 0.225)
         return T, 0.001
 
-    def look():
-        looked.append(True)
-        return [SimpleNamespace(name=g.name)] if seen else [SimpleNamespace(name="cube11_dynamic")]
+    def predict_from(d, t):
+        assert d is detection and t == 60.0, (d, t)
+        T = np.eye(4)
+        T[:3, 3] = (0.6, 0.3 + shift_m, 0.225)
+        return T
 
-    skills = SimpleNamespace(time=lambda: 58.51234, look=look,
-                             perception=SimpleNamespace(predict=predict))
+    def look():
+        events.append("look")
+        return [detection] if seen else [SimpleNamespace(name="cube11_dynamic")]
+
+    def line_duration(q, T):
+        assert q is q_now and T is g.T_grasp, "the descent's line, from where the arm is"
+        return 0.5
+
+    skills = SimpleNamespace(time=lambda: 59.11234, look=look, q=lambda: q_now,
+                             line_duration=line_duration,
+                             wait_until=lambda t, deadline: events.append(("wait", t, deadline)),
+                             perception=SimpleNamespace(predict=predict,
+                                                        predict_from=predict_from))
     bb = SimpleNamespace(close_looks=[], grasp=g)
     cycle = Cycle(g, np.zeros(7), 0.0)
-    return SimpleNamespace(bb=bb, skills=skills, cycle=cycle), g, looked
+    return SimpleNamespace(bb=bb, skills=skills, cycle=cycle, deadline=70.0), g, events
 
 
 def test_a_look_from_the_pre_grasp_moves_the_turntable_grasp_with_the_track():
     """The grasp (not the lift: it was found reachable as it is) moves by the change the
     look makes to the block's predicted position at the grasp time; the cycle and the
     blackboard take the new grasp, and the look is recorded with its shift."""
-    from states.actions import _look_from_pregrasp
+    from states.actions import PREGRASP_LOOK_LEAD_S, _look_from_pregrasp
 
-    c, g, looked = _pregrasp_context(0.0081234)
+    c, g, events = _pregrasp_context(0.0081234)
     new = _look_from_pregrasp(c, g)
-    assert looked and new.t_arrive == 60.0 and new.name == g.name
+    # the frame is taken PREGRASP_LOOK_LEAD_S before the 0.5 s descent must start
+    assert events == [("wait", 60.0 - 0.5 - PREGRASP_LOOK_LEAD_S, 70.0), "look"]
+    assert new.t_arrive == 60.0 and new.name == g.name
     assert_allclose(new.T_grasp[:3, 3], (0.6, 0.3081234, 0.25), atol=1e-12)
     assert_allclose(new.T_lift, g.T_lift)
     assert_allclose(new.T_pregrasp, g.T_pregrasp)
     assert c.cycle.grasp is new and c.bb.grasp is new
-    assert c.bb.close_looks == [{"block": "cube10_dynamic", "t": 58.512, "seen": True,
+    assert c.bb.close_looks == [{"block": "cube10_dynamic", "t": 59.112, "seen": True,
                                  "from": "pre-grasp", "shift_mm": 8.12}]
 
 
@@ -1008,10 +1027,10 @@ def test_a_look_from_the_pre_grasp_that_sees_nothing_keeps_the_grasp(seen, track
     the grasp as planned (an untracked block is not looked at)."""
     from states.actions import _look_from_pregrasp
 
-    c, g, looked = _pregrasp_context(0.008, seen=seen, tracked=tracked)
+    c, g, events = _pregrasp_context(0.008, seen=seen, tracked=tracked)
     assert _look_from_pregrasp(c, g) is g and c.cycle.grasp is g
-    assert bool(looked) is tracked
-    assert c.bb.close_looks == ([{"block": "cube10_dynamic", "t": 58.512, "seen": False,
+    assert ("look" in events) is tracked
+    assert c.bb.close_looks == ([{"block": "cube10_dynamic", "t": 59.112, "seen": False,
                                   "from": "pre-grasp"}] if tracked else [])
 
 
@@ -1030,7 +1049,7 @@ def test_a_look_from_the_pre_grasp_far_from_the_track_skips_the_intercept():
     failures = []
     c.bb.fail = lambda state, reason: failures.append(reason)
     c.model = SimpleNamespace(state="Dynamic_Grasp_Descend")
-    c.bb.now, c.deadline = 0.0, 70.0
+    c.bb.now = 0.0
     c.strategy = SimpleNamespace(pregrasp_look=lambda bb, plan: True)
     c.skills.move_line_at = lambda *a, **k: pytest.fail("descended on a mismatched track")
     assert descend(c) == "skip"

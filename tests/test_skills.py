@@ -254,6 +254,13 @@ class FakePerception:
         return self.world.turned(d.T_base_block, t - d.t), 0.0
 
 
+    def predict_from(self, d: Detection, t: float) -> np.ndarray:
+        """A turntable block's pose at time t [s] from one detection, turned on (exact)."""
+        if not self.world.on_turntable(d.T_base_block):
+            return d.T_base_block.copy()
+        return self.world.turned(d.T_base_block, t - d.t)
+
+
 class ForgetsOnce(FakePerception):
     """Forgets every block once, right after the first scan's frames have been read."""
 

@@ -23,7 +23,7 @@ from collections import defaultdict
 import numpy as np
 
 from app.perception.detect import DEFAULT_REFINE, TagDetector
-from app.perception.fuse import BlockEstimate, BlockTrack, estimate_block
+from app.perception.fuse import BlockEstimate, BlockTrack, estimate_block, rotate_about
 from app.perception.handeye import MountEstimate, Prior, View, solve_mount, with_correction
 from app.perception.regions import Regions
 from app.perception.turntable import TurntableTracker
@@ -246,6 +246,15 @@ class Perception:
     def predict(self, name: str, t: float) -> tuple[np.ndarray, float]:
         """(T_base_block at time t, 1-sigma [m]) of a turntable block (TurntableTracker)."""
         return self.turntable.predict(name, t)
+
+    def predict_from(self, detection: Detection, t: float) -> np.ndarray:
+        """T_base_block at time t of a turntable block from one detection alone (not its
+        track): its pose in that frame, turned on at the measured speed. The track fits every
+        block's phase over the last 12 s of frames (turntable.WINDOW_S): one new frame moves
+        its prediction little, or not at all where the fit drops it as an outlier, while a
+        close look's own frame says where the block is now."""
+        return rotate_about(detection.T_base_block, self.regions.turntable_centre,
+                            self.turntable.omega * (t - detection.t))
 
     def turntable_speed(self) -> tuple[float, float] | None:
         """([rad/s] the turntable's measured angular velocity, its 1-sigma), None before the
