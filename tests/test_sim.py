@@ -525,6 +525,49 @@ def test_a_gripper_command_is_done_when_the_fingers_are_still_or_both_grip_at_th
     assert not fingers_done([st(fast, 0.0), st(fast, 0.0)], 0.0)
 
 
+TURNTABLE_CLOSE_S = 0.36  # [s] travel from open to the block at gripper speed, plus settling
+TURNTABLE_CLOSE_TILT = 1.0  # [deg] a block squeezed for no longer stays upright
+
+
+def test_a_close_on_a_turning_turntable_block_ends_when_the_fingers_grip():
+    """The tower's 40-degree grasp of a block on the turning disk: the close returns as soon
+    as both fingers grip (the block, held while the disk turns under it, rocks them: waiting
+    for still fingers took 0.58 s here and let the block tilt 2.2 degrees in the grasp)."""
+    from app.sim import SimRobot, SimWorld
+    from motion import trajectory
+    from states.strategies.tower import TowerStrategy
+
+    s = _settings(seed=0)
+    with SimWorld(s, opponent=False) as w:
+        robot = SimRobot(w)
+        strategy = TowerStrategy(s)
+        strategy.roll = math.radians(40.0)
+        T_world_base = layout.T_world_base(w.arena, "blue")
+        name, a, r = "cube9_dynamic", math.radians(60.0), w.arena.dynamic_radius
+
+        def on_ring(angle):
+            T = np.eye(4)
+            T[:3, :3] = layout.rpy_matrix(0, 0, angle + 0.3)
+            T[:3, 3] = (r * math.cos(angle), r * math.sin(angle),
+                        w.arena.turntable_height + w.arena.block_size / 2)
+            return T
+
+        w.place_block(name, on_ring(a + math.pi))  # out of the way while the arm moves
+        T_grasp = strategy._dynamic_grasps(np.linalg.inv(T_world_base) @ on_ring(a))[0]
+        q0 = robot.joint_state().q
+        move = trajectory.plan_joint(q0, kinematics.inverse(T_grasp, q0),
+                                     trajectory.Limits.scaled(1, 1, 1), 1 / 1000)
+        assert robot.execute(move, deadline=robot.time() + 10.0).ok
+        robot.wait(0.3)
+        w.place_block(name, on_ring(a))  # between the open fingers, turning with the disk
+        t0 = robot.time()
+        held = robot.gripper(0.0, 20.0, deadline=t0 + 5.0)
+        assert 0.045 < held.width < 0.055, held
+        assert robot.time() - t0 <= TURNTABLE_CLOSE_S
+        up = np.abs(w.block_pose(name)[2, :3]).max()
+        assert math.degrees(math.acos(min(1.0, up))) < TURNTABLE_CLOSE_TILT
+
+
 def test_every_gripper_command_forgets_the_fingers_contacts_first():
     """SimRobot.gripper (both backends' fingers: franka-sim drives it too) clears the fingers'
     cached contacts with the blocks they touch before it moves them; recorded, not stubbed:
