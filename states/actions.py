@@ -31,9 +31,9 @@ DESCENT_SLACK_S = 1.2
 PREGRASP_SHIFT_MAX = 0.015
 # [s] the look from the pre-grasp waits until this long before the timed descent starts. The
 # wrist camera sits 5 cm off the TCP axis, so from the pre-grasp a block at its grasp point
-# shows 146 px below the image centre (of 224); a look at the handover, 1-1.5 s earlier, saw
-# it 15-20 mm upstream, and where the ring runs toward the hand side that is the image's
-# lower edge (predicted at v 414-445 of 448: unseen, 1 look in 8; seen up to v 407). Later,
+# shows 146 px below the image centre (v 370 of 448). A look at the handover, 1-1.5 s
+# earlier, saw it 15-20 mm upstream, and where the ring runs toward the hand side that is the
+# image's lower edge (predicted at v 414-445: unseen, 1 look in 8; seen up to v 407). Later,
 # it is half as far upstream, and the track's prediction is for a shorter horizon.
 PREGRASP_LOOK_LEAD_S = 0.35
 INTERCEPT_GUESS_S = 0.6  # [s] first guess of the move to a pre-grasp and of the descent

@@ -1605,7 +1605,8 @@ def _scan_context(stop="", dynamic_first=False, go_dynamic=False, targets=(), ik
     strategy = SimpleNamespace(
         should_stop=asked(stop), dynamic_first=asked(dynamic_first),
         go_dynamic=asked(go_dynamic), scan_poses=lambda: [np.zeros(7)], scan_frames=2,
-        scan_retries=scan_retries, choose_target=lambda bb_: next((t for t in targets if t not in bb_.skipped), None),
+        scan_retries=scan_retries,
+        choose_target=lambda bb_: next((t for t in targets if t not in bb_.skipped), None),
         grasp=lambda bb_, d: plans[d.name] if bb_ is bb else pytest.fail("another board"),
         cycle_margin=1.0, cycle_margin_s=2.0,
         place=lambda bb_, kind: calls.append(("place", kind))

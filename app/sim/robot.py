@@ -82,7 +82,7 @@ def fingers_done(states, force: float) -> bool:
     (position, velocity, reactions, applied force): both still, or both pushing at the
     commanded force (blocked on a block). A turntable block squeezed while the disk turns under
     it rocks the fingers at a few mm/s for as long as it is held, tilting in the grasp: waiting
-    for still fingers kept the hand down for up to 1.9 s (median 0.43 s). The two longest of 336
+    for still fingers kept the hand down for up to 1.9 s (median 0.43 s). The two longest of 512
     such closes (in an ablation of blue seeds 4-7) were its two matches whose block hung tilted
     44 degrees in the hand at the tower and fell off at its release."""
     if max(abs(st[1]) for st in states) <= GRIPPER_SETTLE_SPEED:

@@ -212,7 +212,9 @@ class TowerStrategy(SeedStrategy):
 
     name = "tower"
     PARAMS = {**DYNAMIC_PARAMS, **TOWER_PARAMS}
-    scan_retries = 2  # a static block the scan missed is worth 2 s of frames: up to 580 points
+    # a static block never seen is never taken, and every block above its level stands one
+    # block lower (red aa5cdcd seed 35, hardware: 3 static blocks, 58,250)
+    scan_retries = 2
 
     def __init__(self, settings):
         super().__init__(settings)
