@@ -533,6 +533,7 @@ def test_a_close_on_a_turning_turntable_block_ends_when_the_fingers_grip():
     """The tower's 40-degree grasp of a block on the turning disk: the close returns as soon
     as both fingers grip (the block, held while the disk turns under it, rocks them: waiting
     for still fingers took 0.58 s here and let the block tilt 2.2 degrees in the grasp)."""
+    from app.perception.rotations import up_axis
     from app.sim import SimRobot, SimWorld
     from motion import trajectory
     from states.strategies.tower import TowerStrategy
@@ -564,8 +565,8 @@ def test_a_close_on_a_turning_turntable_block_ends_when_the_fingers_grip():
         held = robot.gripper(0.0, 20.0, deadline=t0 + 5.0)
         assert 0.045 < held.width < 0.055, held
         assert robot.time() - t0 <= TURNTABLE_CLOSE_S
-        up = np.abs(w.block_pose(name)[2, :3]).max()
-        assert math.degrees(math.acos(min(1.0, up))) < TURNTABLE_CLOSE_TILT
+        tilt = up_axis(w.block_pose(name)[:3, :3])[2]
+        assert math.degrees(tilt) < TURNTABLE_CLOSE_TILT
 
 
 def test_every_gripper_command_forgets_the_fingers_contacts_first():

@@ -248,11 +248,7 @@ class FakePerception:
     def predict(self, name: str, t: float) -> tuple[np.ndarray, float]:
         """A turntable block's pose at time t [s], turned on from where it was last seen
         (exact: the fake knows the turntable's motion); KeyError when never seen."""
-        d = self.known[name]
-        if not self.world.on_turntable(d.T_base_block):
-            return d.T_base_block.copy(), 0.0
-        return self.world.turned(d.T_base_block, t - d.t), 0.0
-
+        return self.predict_from(self.known[name], t), 0.0
 
     def predict_from(self, d: Detection, t: float) -> np.ndarray:
         """A turntable block's pose at time t [s] from one detection, turned on (exact)."""

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet as pb
 
+from app.perception.rotations import up_axis
 from app.sim import layout
 from app.sim.world import FINGER_JOINTS, HAND_LINK, SimWorld, pose_matrix
 from motion import panda
@@ -185,7 +186,7 @@ class SafetyMonitor:
         T_tcp[:3, 3] += T_tcp[:3, 2] * panda.TCP_D
         T = pose_matrix(*self._base_pose(block))
         x, y, z = 1000 * (T[:3, 3] - T_tcp[:3, 3]) @ T_tcp[:3, :3]
-        tilt = math.degrees(math.acos(min(1.0, float(np.abs(T[2, :3]).max()))))
+        tilt = math.degrees(up_axis(T[:3, :3])[2])
         width = sum(s[0] for s in self._joint_states(self.body, FINGER_JOINTS))
         return (f"centre at TCP ({x:.0f}, {y:.0f}, {z:.0f}) mm, tilted {tilt:.0f} deg, "
                 f"fingers {1000 * width:.0f} mm")
