@@ -37,6 +37,7 @@ CLI_OPTIONS = {
     "opponent_config": "opponent.config",
     "opponent_overrides": "opponent.overrides",
     "profile": "realism.profile",
+    "fault": "faults",
 }
 
 _RANGE_ERRORS = {"greater_than", "greater_than_equal", "less_than", "less_than_equal"}
@@ -227,6 +228,9 @@ def _describe(error: Mapping[str, Any], data: Mapping[str, Any], origin: Mapping
         return (f"settings: unknown key '{'.'.join(loc)}'{hint} "
                 f"(allowed: {', '.join(allowed)}){_from(_origin(loc, origin))}")
     value = _lookup(data, field_path)
+    if kind == "value_error" and field_path == ("faults",):  # the parser's own message
+        msg = str(error.get("msg", "")).removeprefix("Value error, ")
+        return f"settings: faults: {msg}{_from(source)}"
     if kind == "value_error" and "properties" in _resolve(field):
         msg = str(error.get("msg", "")).removeprefix("Value error, ")
         where = f"{name}: " if field_path else ""  # a whole-model check names its fields

@@ -9,8 +9,9 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal, get_args
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
+from settings import faults as _faults
 from settings.realism import RealismSettings, apply_profile
 
 
@@ -578,6 +579,19 @@ class Settings(_Group):
     franka: FrankaSettings = Field(
         default_factory=FrankaSettings, description="franka / franka-sim backends: ROS topics"
     )
+    faults: list[str] = Field(
+        default_factory=list,
+        description="events injected into the simulated world mid-match, each NAME@T[:ARGS] "
+                    "(settings.faults): world truth, read by the simulator and the report only",
+    )
+
+    @field_validator("faults")
+    @classmethod
+    def _faults_parse(cls, items: list[str]) -> list[str]:
+        try:
+            return [f.spec() for f in _faults.parse_all(items)]  # canonical text
+        except _faults.FaultError as exc:
+            raise ValueError(str(exc)) from None
 
     @model_validator(mode="before")
     @classmethod

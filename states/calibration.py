@@ -88,7 +88,7 @@ def take_views(skills, qs, deadline: float, settle_s: float = SETTLE_S) -> list:
         except PLAN_ERRORS:
             continue
         skills.wait(settle_s, deadline)
-        frame = skills.robot.camera()  # the arm stands still: its joints now are the frame's
+        frame = skills.frame(deadline)  # the arm stands still: its joints now are the frame's
         view = skills.perception.calibration_view(frame, skills.robot.joint_state().q)
         if view is not None:
             views.append(view)

@@ -36,6 +36,7 @@ class MatchResult:
     elapsed_s: float  # [s] backend time from start to Done
     blackboard: Blackboard = field(repr=False)
     lost: str | None = None  # the backend went away mid-match (BackendLost), in one line
+    notices: list[dict] = field(default_factory=list)  # what the skills noticed (Skills.note)
 
     def beliefs(self) -> dict[str, Any]:
         return self.blackboard.beliefs()
@@ -166,6 +167,7 @@ class Controller:
             elapsed_s=(self.bb.now if lost else self.skills.time()) - t0,
             blackboard=self.bb,
             lost=lost,
+            notices=list(self.skills.notices),
         )
 
 

@@ -25,6 +25,10 @@ class BackendLost(RuntimeError):
     succeed, so the controller ends the match instead of recovering."""
 
 
+class CameraUnavailable(BackendError):
+    """No camera frame arrived within the camera's timeout (a dark or stalled stream)."""
+
+
 class SafetyError(RuntimeError):
     """A command was refused because it would break a joint, rate or floor limit."""
 
@@ -98,3 +102,7 @@ class Robot(Protocol):
 
     def wait(self, seconds: float) -> None:
         """Hold the current pose for `seconds` of backend time."""
+
+    def enable(self) -> bool:
+        """Re-enable the arm after a protective stop (an ExecResult with reason "protective
+        stop"); False while the arm cannot be re-enabled yet. True when it was not stopped."""

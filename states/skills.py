@@ -8,11 +8,12 @@ motion package's IKError / TrajectoryError, which the controller maps to outcome
 
 from __future__ import annotations
 
+import hashlib
 from typing import Protocol
 
 import numpy as np
 
-from states.robot import CameraFrame, ExecResult, GripperState, Robot
+from states.robot import CameraFrame, CameraUnavailable, ExecResult, GripperState, Robot
 from motion import kinematics, panda
 from motion import trajectory as traj
 from settings.model import RobotSettings, SafetySettings, ToleranceSettings
@@ -25,6 +26,13 @@ OPEN_WIDTH = panda.GRIPPER_MAX_WIDTH  # [m] fully open
 CLOSE_WIDTH = 0.0  # [m] commanded when grasping (the fingers stop at the block)
 RELEASED_WIDTH = 0.07  # [m] fingers at least this open after a release
 GRIPPER_SETTLE_S = 0.3  # [s] allowance for the fingers to settle, beyond width / speed
+STOPPED = "protective stop"  # the ExecResult reason of an arm held by a protective stop
+ENABLE_RETRY_S = 0.5  # [s] between attempts to re-enable a stopped arm
+CAMERA_RETRY_S = 0.05  # [s] between requests while the camera gives no fresh frame
+CAMERA_NOTICE_S = 0.25  # [s] no fresh frame this long is a camera fault, not a frame's wait
+CAMERA_WAIT_S = 2.0  # [s] a look without a deadline waits this long for a fresh frame
+MOVED_M = 1e-3  # [m] the camera moved between two frames: their pixels cannot be the same
+MOVED_RAD = 3e-3  # [rad] ... or turned this much
 
 
 class SkillError(RuntimeError):
@@ -33,6 +41,38 @@ class SkillError(RuntimeError):
 
 class LateError(SkillError):
     """A timed motion could not end in time; nothing moved."""
+
+
+class CameraStale(SkillError):
+    """No fresh camera frame came before the look's deadline (a frozen or dark camera)."""
+
+
+def stale_reason(frame: CameraFrame, last: tuple | None, digest: bytes | None = None
+                 ) -> str | None:
+    """Why `frame` is no new view, or None. `last`: the previous fresh frame's (stamp, pixel
+    digest, camera pose, it saw a moving block). A frame is stale when its stamp is not newer
+    (a driver handing the last frame again) or when its pixels are the same bytes as the last
+    frame's although the camera moved or the last frame showed a turntable block (old pixels
+    under a new stamp: a real sensor's noise never repeats, and a scene that moves cannot)."""
+    if last is None:
+        return None
+    t, _, T, moving = last
+    if frame.t <= t:
+        return "the same stamp again"
+    if (digest or _digest(frame.image)) != last[1]:
+        return None
+    dp = float(np.linalg.norm(frame.T_base_camera[:3, 3] - T[:3, 3]))
+    cos = (np.trace(T[:3, :3].T @ frame.T_base_camera[:3, :3]) - 1) / 2
+    turned = float(np.arccos(np.clip(cos, -1.0, 1.0)))
+    if dp > MOVED_M or turned > MOVED_RAD:
+        return "the same pixels from a camera that moved"
+    if moving:
+        return "the same pixels of a moving scene"
+    return None
+
+
+def _digest(image: np.ndarray) -> bytes:
+    return hashlib.blake2b(np.ascontiguousarray(image).data, digest_size=16).digest()
 
 
 class PerceptionLike(Protocol):
@@ -62,6 +102,17 @@ class Skills:
         rs = robot_settings
         self.limits = traj.Limits.scaled(rs.velocity_scale, rs.acceleration_scale, rs.jerk_scale)
         self.dt = 1.0 / robot_settings.control_hz  # [s]
+        self.notices: list[dict] = []  # what went wrong in the world, as the skills saw it
+        self._last_frame: tuple | None = None  # stale_reason's memory of the last fresh frame
+        self._camera_bad = False  # the last request gave no fresh frame
+        self._digest = b""  # the pixel digest of the frame `frame` returned last
+
+    def note(self, what: str, detail: str, recovered: bool = False) -> None:
+        """Record something the robot noticed about the world (for the report's `faults`):
+        `what` is the part (camera, arm, tower, grasp, block, clock, turntable); `recovered`
+        marks it working again."""
+        self.notices.append({"t": round(self.time(), 3), "what": what, "detail": detail,
+                             "recovered": recovered})
 
     # -- reading --------------------------------------------------------------------------
     def time(self) -> float:
@@ -107,9 +158,23 @@ class Skills:
     def _run(self, trajectory: traj.Trajectory, deadline: float, what: str) -> ExecResult:
         traj.validate(trajectory, self.limits, self.safety.floor_z, self.safety.joint_margin)
         result = self.robot.execute(trajectory, deadline=deadline)
-        if not result.ok:
-            raise SkillError(f"{what} stopped: {result.reason} at t={result.t:.2f} s")
-        return result
+        if result.ok:
+            return result
+        if result.reason == STOPPED:
+            self.note("arm", f"{what}: {STOPPED}")
+            self.reenable(deadline)
+        raise SkillError(f"{what} stopped: {result.reason} at t={result.t:.2f} s")
+
+    def reenable(self, deadline: float) -> bool:
+        """Re-enable an arm held by a protective stop, retrying every ENABLE_RETRY_S until
+        the deadline; whether it is enabled."""
+        while True:
+            if self.robot.enable():
+                self.note("arm", "re-enabled", recovered=True)
+                return True
+            if self.time() + ENABLE_RETRY_S > deadline:
+                return False
+            self.robot.wait(ENABLE_RETRY_S)
 
     def move_joints(self, q_goal, deadline: float, what: str = "joint move") -> float:
         """Joint-space move from the measured q to q_goal; returns its planned duration [s]."""
@@ -165,9 +230,40 @@ class Skills:
         return state.width >= RELEASED_WIDTH
 
     # -- seeing and waiting ---------------------------------------------------------------
-    def look(self) -> list[Detection]:
-        """One camera frame into perception; this frame's detections."""
-        return self.perception.update(self.robot.camera())
+    def frame(self, deadline: float | None = None) -> CameraFrame:
+        """A fresh camera frame (see stale_reason): a stale or missing one is noted and asked
+        again every CAMERA_RETRY_S until `deadline` (default CAMERA_WAIT_S from now); then
+        CameraStale. A stale frame never reaches perception."""
+        give_up = self.time() + CAMERA_WAIT_S if deadline is None else deadline
+        since = None  # [s] when this request first got no fresh frame
+        while True:
+            try:
+                frame = self.robot.camera()
+                self._digest = _digest(frame.image)
+                why = stale_reason(frame, self._last_frame, self._digest)
+            except CameraUnavailable as exc:
+                frame, why = None, f"no frame ({exc})"
+            if why is None:
+                if self._camera_bad:
+                    self.note("camera", "fresh frames again", recovered=True)
+                    self._camera_bad = False
+                return frame
+            now = self.time()
+            since = now if since is None else since
+            if not self._camera_bad and now - since >= CAMERA_NOTICE_S:
+                self.note("camera", why)  # a camera at 30 fps gives a new frame in 33 ms
+                self._camera_bad = True
+            if now + CAMERA_RETRY_S > give_up:
+                raise CameraStale(f"camera: {why}, no fresh frame by t={give_up:.2f} s")
+            self.robot.wait(CAMERA_RETRY_S)
+
+    def look(self, deadline: float | None = None) -> list[Detection]:
+        """One fresh camera frame (`frame`) into perception; this frame's detections."""
+        frame = self.frame(deadline)
+        seen = self.perception.update(frame)
+        moving = any(getattr(d, "kind", "") == "dynamic" for d in seen)
+        self._last_frame = (frame.t, self._digest, frame.T_base_camera, moving)
+        return seen
 
     def scan(self, poses, frames: int, deadline: float) -> dict[str, Detection]:
         """Camera frames from each scan pose into perception; its confirmed blocks afterwards."""
@@ -176,7 +272,7 @@ class Skills:
             for _ in range(frames):
                 if self.time() >= deadline:
                     raise SkillError(f"scan passed its deadline t={deadline:.2f} s")
-                self.look()
+                self.look(deadline)
         return self.perception.blocks(self.time())
 
     def watch(self, frames: int, interval_s: float, deadline: float) -> dict[str, Detection]:
@@ -187,7 +283,7 @@ class Skills:
                 raise SkillError(f"watching passed its deadline t={deadline:.2f} s")
             if i:
                 self.wait(interval_s, deadline)
-            self.look()
+            self.look(deadline)
         return self.perception.blocks(self.time())
 
     def wait_until(self, t: float, deadline: float) -> None:

@@ -47,6 +47,10 @@ class RecordingBackend:
     def wait(self, seconds):
         self.waited.append(seconds)
 
+    def enable(self):
+        self.enabled = getattr(self, "enabled", 0) + 1
+        return True
+
 
 LIMITS = Limits.scaled(1.0, 1.0, 1.0)
 MARGIN = 0.05  # [rad] joint margin of the gated tests

@@ -206,11 +206,16 @@ class FakeRobot:
         self.frames += 1
         K = np.array([[494.0, 0, 400.0], [0, 494.0, 223.0], [0, 0, 1.0]])
         T = kinematics.forward(self.q) @ panda.T_EE_CAMERA
-        return CameraFrame(np.zeros((448, 800, 3), np.uint8), K, T, self.t)
+        image = np.zeros((448, 800, 3), np.uint8)
+        image.flat[:4] = np.frombuffer(self.frames.to_bytes(4, "little"), np.uint8)  # a real
+        return CameraFrame(image, K, T, self.t)  # sensor's noise: no two frames the same
 
     def wait(self, seconds: float) -> None:
         self.t += max(0.0, seconds)
         self.world.advance(self.t)
+
+    def enable(self) -> bool:
+        return True
 
 
 class FakePerception:
@@ -339,7 +344,9 @@ def test_scan_feeds_perception_and_returns_blocks():
     skills, robot, perception = make_skills(world, q0=panda.Q_NEUTRAL)
     seen = skills.scan([SAFE], frames=2, deadline=100.0)
     assert set(seen) == {"cube0_static"}
-    assert robot.frames == 2 and perception.updates == 2
+    # the fake's camera takes no time: the second request, in the same instant, has the first
+    # frame's stamp (no new view) and is asked again after CAMERA_RETRY_S
+    assert perception.updates == 2 and robot.frames == 3
     np.testing.assert_allclose(robot.q, SAFE, atol=1e-9, err_msg="scan pose")
 
 

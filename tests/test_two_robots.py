@@ -173,10 +173,16 @@ class SharedFakeRobot:
     def camera(self):
         K = np.array([[494.0, 0, 400.0], [0, 494.0, 223.0], [0, 0, 1.0]])
         T = kinematics.forward(self.q) @ panda.T_EE_CAMERA
-        return CameraFrame(np.zeros((448, 800, 3), np.uint8), K, T, self.arena.t)
+        self.frames = getattr(self, "frames", 0) + 1
+        image = np.zeros((448, 800, 3), np.uint8)
+        image.flat[:4] = np.frombuffer(self.frames.to_bytes(4, "little"), np.uint8)  # sensor
+        return CameraFrame(image, K, T, self.arena.t)  # noise: no two frames the same
 
     def wait(self, seconds):
         self._pass(seconds)
+
+    def enable(self):
+        return True
 
 
 def _arena() -> FakeArena:

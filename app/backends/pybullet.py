@@ -15,6 +15,7 @@ from typing import Any, Callable, Iterator
 
 from app.backends.base import RobotParts
 from app.backends.sim import SimRobot, SimWorld, layout, realism
+from app.backends.sim.faults import FaultInjector
 from app.backends.sim.lockstep import Lockstep
 from app.backends.sim.referee import Score, score
 from settings.model import Settings
@@ -47,6 +48,12 @@ class PyBulletSession:
             clock = None if self.lockstep is None else self.lockstep.add(s.team)
             self.sims[s.team] = SimRobot(world, s, clock)
         self.robots = {team: robot_parts(world, sim) for team, sim in self.sims.items()}
+        ours = teams[0]
+        self.faults = None  # our scheduled faults (settings.faults), injected into the world
+        if ours.faults:
+            sim = self.sims[ours.team]
+            self.faults = FaultInjector(world, ours.team, ours.faults, ours.seed, sim._now)
+            sim.faults = self.faults
 
     def start(self) -> None:
         for sim in self.sims.values():
@@ -65,8 +72,11 @@ class PyBulletSession:
 
     def report(self, team: str) -> dict[str, Any]:
         sim = self.sims[team]
-        return {"charged_compute_s": round(sim.charged_s, 2),
-                "realism": realism.report(self.world.realism, sim.realism)}
+        out = {"charged_compute_s": round(sim.charged_s, 2),
+               "realism": realism.report(self.world.realism, sim.realism)}
+        if sim.faults is not None:
+            out["faults"] = sim.faults.report()  # as injected; app.match.faults adds the rest
+        return out
 
 
 class PyBulletBackend:

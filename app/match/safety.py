@@ -62,6 +62,9 @@ class SafeRobot:
     def camera(self) -> CameraFrame:
         return self.robot.camera()
 
+    def enable(self) -> bool:
+        return self.robot.enable()
+
     def wait(self, seconds: float) -> None:
         if seconds < 0:
             raise ValueError(f"wait takes seconds >= 0, got {seconds}")

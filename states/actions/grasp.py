@@ -16,8 +16,10 @@ import numpy as np
 from motion.trajectory import PLAN_ERRORS
 from states import calibration
 from states.actions.context import Context, _fail, _leave_tower
-from states.skills import LateError
+from states.skills import CameraStale, LateError
 from states.strategy import GraspPlan
+
+MOVED_NOTICE_MM = 10.0  # [mm] a close look this far from the scan's estimate: the block moved
 
 # [m] a look from the pre-grasp may move a turntable grasp this far (the open fingers clear a
 # centred block by 11 mm); further, the look and the track disagree: the intercept is skipped
@@ -77,7 +79,7 @@ def _look_close(c: Context) -> bool:
     if not down:
         sk.move_joints(q_view, c.deadline, "close look")
     sk.wait(calibration.SETTLE_S, c.deadline)
-    seen = [d for _ in range(CLOSE_LOOK_FRAMES) for d in sk.look() if d.name == g.name]
+    seen = [d for _ in range(CLOSE_LOOK_FRAMES) for d in sk.look(c.deadline) if d.name == g.name]
     record = {"block": g.name, "t": round(sk.time(), 3), "seen": bool(seen)}
     bb.close_looks.append(record)
     if not seen:
@@ -88,6 +90,8 @@ def _look_close(c: Context) -> bool:
     new = c.strategy.grasp(bb, detection)
     record["shift_mm"] = round(1000 * float(np.linalg.norm(new.T_grasp[:3, 3]
                                                            - g.T_grasp[:3, 3])), 2)
+    if record["shift_mm"] > MOVED_NOTICE_MM:
+        sk.note("block", f"{g.name} {record['shift_mm']:.0f} mm from where the scan saw it")
     c.cycle = dataclasses.replace(c.cycle, grasp=new, q_pregrasp=sk.ik(new.T_pregrasp, q_view))
     bb.grasp = new
     return True
@@ -97,6 +101,7 @@ def approach(c: Context) -> str:
     bb, sk, g = c.bb, c.skills, c.cycle.grasp
     if g.kind == "static" and g.name not in sk.perception.blocks(sk.time()):
         _fail(c, f"{g.name} went missing before the approach")
+        sk.note("block", f"{g.name} went missing before the approach")
         bb.rescan = True
         return "lost"
     sk.open(c.deadline)
@@ -155,7 +160,10 @@ def _look_from_pregrasp(c: Context, g: GraspPlan) -> GraspPlan:
         return g
     t_descent = g.t_arrive - sk.line_duration(sk.q(), g.T_grasp)
     sk.wait_until(t_descent - PREGRASP_LOOK_LEAD_S, c.deadline)
-    seen = next((d for d in sk.look() if d.name == g.name), None)
+    try:  # no time to wait for the camera here: a stale frame is a look that saw nothing
+        seen = next((d for d in sk.look(sk.time()) if d.name == g.name), None)
+    except CameraStale:
+        seen = None
     record = {"block": g.name, "t": round(sk.time(), 3), "seen": seen is not None,
               "from": "pre-grasp"}
     bb.close_looks.append(record)

@@ -22,6 +22,7 @@ def retract(c: Context) -> str:
     sk.move_line(c.cycle.grasp.T_lift, c.deadline, "retract")
     if not sk.holding():
         _fail(c, f"{c.bb.holding} slipped out during the retract")
+        sk.note("grasp", f"{c.bb.holding} slipped out during the retract")
         c.bb.holding = None
         c.bb.rescan = True
         return "fail"
@@ -128,6 +129,10 @@ def measure_tower(c: Context, detections, place: PlacePlan, name: str, kind: str
         _fail(c, f"{name} not seen on the tower (the block below it is): height assumed one "
                  "block higher")
     elif top is not None:
+        if height < bb.tower_height + size / 2 and any(d.name == name for d in detections):
+            # the block just placed is seen, but the tower did not grow: blocks were lost
+            c.skills.note("tower", f"{1000 * (bb.tower_height + size - height):.0f} mm lower "
+                                   f"than believed with {name} on it")
         bb.tower_height = max(0.0, height)
         bb.tower_top_xy = (float(top.T_base_block[0, 3]), float(top.T_base_block[1, 3]))
         bb.tower_measured = True
@@ -165,7 +170,7 @@ def retreat(c: Context) -> str:
         c.skills.move_line(place.T_preplace, c.deadline, "retreat up")
     seen = []
     for _ in range(c.strategy.tower_frames):
-        seen.extend(c.skills.look())
+        seen.extend(c.skills.look(c.deadline))
     for raise_z in LOOK_AGAIN_RAISES:  # a scene that stands still renders the same: move first
         if _new_top_seen(c, seen, place):
             break
@@ -175,7 +180,7 @@ def retreat(c: Context) -> str:
             c.skills.move_line(T_up, c.deadline, "look at the tower again, higher")
         except PLAN_ERRORS:
             break
-        seen.extend(c.skills.look())
+        seen.extend(c.skills.look(c.deadline))
     name, kind = c.placed or (c.cycle.grasp.name, c.cycle.grasp.kind)
     measure_tower(c, seen, place, name, kind)
     c.cycle, c.placed = None, None

@@ -517,6 +517,14 @@ class FrankaRobot:
                            T_base_camera=T_base_camera, t=self.time(),
                            dist=getattr(self._image_source, "dist", None))
 
+    def enable(self) -> bool:
+        """The course's enable_robot() (error recovery after a reflex); the adapter already
+        calls it itself when the arm stops following a stream."""
+        enable = getattr(self.arm, "enable_robot", None)
+        if enable is not None:
+            enable()
+        return True
+
     def wait(self, seconds: float) -> None:
         end = self.time() + seconds
         while (left := end - self.time()) > WAIT_RESOLUTION_S:

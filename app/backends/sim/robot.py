@@ -24,6 +24,7 @@ robot's calls advance in the same world steps, each robot on its own computer.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import functools
 import inspect
 import time as _time
@@ -31,7 +32,8 @@ import time as _time
 import numpy as np
 import pybullet as pb
 
-from states.robot import CameraFrame, ExecResult, GripperState, JointState, SafetyError
+from states.robot import (CameraFrame, CameraUnavailable, ExecResult, GripperState, JointState,
+                          SafetyError)
 from app.backends.sim import framing, imaging, layout
 from app.backends.sim.camera import Renderer
 from app.backends.sim.lockstep import SoloClock
@@ -52,6 +54,8 @@ GRIPPER_GRIP_FRACTION = 0.95
 PANDA_LIMITS = Limits.scaled(1.0, 1.0, 1.0)  # the robot's own limits; settings only scale down
 FLOW_STRIDE = 4  # [px] motion blur's flow is computed on this grid, then interpolated
 MAX_CHARGE_S = 30.0  # [s] one charge is capped: a debugger pause must not end the match
+FRAME_TIMEOUT_S = 0.1  # [s] a camera request with no frame coming gives up after this
+STOPPED = "protective stop"  # ExecResult.reason while a protective stop holds the arm
 
 
 def _backend_call(method):
@@ -123,6 +127,7 @@ class SimRobot:
         self.compute_factor = s.realism.compute_factor
         self.charged_s = 0.0  # [s] backend time charged for controller compute
         self._finger_force = s.robot.gripper_force
+        self.faults = None  # app.backends.sim.faults.FaultInjector: our scheduled faults
         self.start()
 
     # -- clock and charging -----------------------------------------------------------------
@@ -145,9 +150,12 @@ class SimRobot:
 
     def _charge(self):
         """Physics steps for the compute time since the last call (the arm holds meanwhile)."""
-        if not self.charge_compute:
+        stall = self.faults.compute_extra() if self.faults is not None else 0.0
+        if not self.charge_compute and not stall:
             return
-        spent = min(_time.perf_counter() - self._wall_mark, MAX_CHARGE_S) * self.compute_factor
+        spent = stall
+        if self.charge_compute:
+            spent += min(_time.perf_counter() - self._wall_mark, MAX_CHARGE_S) * self.compute_factor
         owed = self._owed_s + spent  # fractions of a step carry over: many short thinks add up
         n = int(owed / self.world.dt)
         self._owed_s = owed - n * self.world.dt
@@ -218,6 +226,11 @@ class SimRobot:
         dt = self.world.dt
         k = 0
         reason, contacts = "", ()
+        faults = self.faults
+        if faults is not None and faults.arm_stopped():  # nothing moves until re-enabled
+            q_now, _ = self._q_dq()
+            self._command(q_now, np.zeros(7))
+            return ExecResult(ok=False, reason=STOPPED, t=self._now(), q=q_now + offsets)
         while True:
             tau = k * dt
             if tau > trajectory.duration + 1e-12:
@@ -230,6 +243,11 @@ class SimRobot:
             self._command(q - offsets, dq)
             yield
             k += 1
+            if faults is not None:
+                faults.on_motion(k * dt, self)
+                if faults.arm_stopped():
+                    reason = STOPPED
+                    break
             if (self.world.steps - self._t0_steps) % self.substeps == 0:
                 touched = self.monitor.check_state(self._now())
                 if stop_on_contact and touched:
@@ -243,6 +261,12 @@ class SimRobot:
             self._command(trajectory.end - offsets, np.zeros(7))
         return ExecResult(ok=not reason, reason=reason, t=self._now(), q=q_end + offsets,
                           contacts=contacts)
+
+    @_backend_call
+    def enable(self) -> bool:
+        """Re-enable the arm after a protective stop (as the Franka's error recovery); False
+        while the stop's cause lasts. True, doing nothing, when the arm is not stopped."""
+        return True if self.faults is None else self.faults.enable()
 
     @_backend_call
     def wait(self, seconds: float):
@@ -274,6 +298,8 @@ class SimRobot:
         force = float(np.clip(force, 0.0, 70.0))
         speed = self.settings.robot.gripper_speed / 2  # [m/s] per finger
         self.world.forget_finger_contacts(self.body)  # PyBullet's stale contacts (world.py)
+        if self.faults is not None and force > 0 and width < self.world.arena.block_size:
+            self.faults.on_grasp()
         for j in FINGER_JOINTS:
             self.p.setJointMotorControl2(self.body, j, pb.POSITION_CONTROL,
                                          targetPosition=width / 2, force=force, maxVelocity=speed)
@@ -288,6 +314,13 @@ class SimRobot:
             elif self._now() - settled_since >= GRIPPER_SETTLE_S:
                 break
         return self._gripper_state()
+
+    def held_block(self) -> str | None:
+        """The block both fingers touch now (truth, for faults), if any."""
+        touching = [{cp[2] for cp in self.p.getContactPoints(bodyA=self.body, linkIndexA=link)}
+                    for link in FINGER_JOINTS]
+        both = touching[0] & touching[1]
+        return next((b.name for b in self.world.blocks.values() if b.body in both), None)
 
     # -- camera -----------------------------------------------------------------------------
 
@@ -310,6 +343,15 @@ class SimRobot:
         pose. A dropped request returns the previous frame unchanged."""
         r = self.realism
         r.frames["requested"] += 1
+        fault = self.faults.camera() if self.faults is not None else None
+        if fault == "blackout" or (fault is not None and self._last_frame is None):
+            yield from self._step(int(round(FRAME_TIMEOUT_S / self.world.dt)))
+            raise CameraUnavailable(f"no camera frame within {FRAME_TIMEOUT_S} s")
+        if fault == "freeze":  # a stuck driver: the last frame again, stamp and all
+            return self._last_frame
+        if fault == "restamp":  # ... or the old pixels under a new stamp and pose
+            return dataclasses.replace(self._last_frame, T_base_camera=self.T_base_camera(),
+                                       t=self._now())
         if self._last_frame is not None and r.drop_frame():
             r.frames["dropped"] += 1
             return self._last_frame

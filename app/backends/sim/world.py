@@ -69,6 +69,7 @@ class SimWorld:
         self.dt = 1.0 / settings.sim.physics_hz  # [s]
         self.steps = 0
         self.on_step: list = []  # callables run after every physics step (app.viz observers)
+        self.turntable_held = False  # a fault holds the disk still (hold_turntable)
         self.gui = settings.sim.gui
         self.realism = WorldRealism.draw(settings)  # the world's truth (settings.realism)
         with c_output_silenced():
@@ -272,7 +273,7 @@ class SimWorld:
 
     def step(self, n: int = 1) -> None:
         """Advance physics by n steps (paced at real time with a GUI)."""
-        wobble = self.realism.wobble is not None
+        wobble = self.realism.wobble is not None and not self.turntable_held
         for _ in range(n):
             if wobble:  # the true motor's slowly varying target (realism.turntable_speed_wobble)
                 self.p.setJointMotorControl2(
@@ -286,6 +287,14 @@ class SimWorld:
                 ahead = self.steps * self.dt - (_time.perf_counter() - self._wall0)
                 if ahead > 0:
                     _time.sleep(ahead)
+
+    def hold_turntable(self, held: bool, torque: float = 200.0) -> None:
+        """Hold the turntable still with up to `torque` [N m] (a fault: a hand on the disk), or
+        hand it back to its motor."""
+        self.turntable_held = held
+        target = 0.0 if held else self.realism.turntable_target(self.t)
+        self.p.setJointMotorControl2(self.turntable, 0, pb.VELOCITY_CONTROL, targetVelocity=target,
+                                     force=torque if held else self.realism.turntable_force)
 
     def close(self) -> None:
         try:
