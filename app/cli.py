@@ -4,15 +4,25 @@
 Settings are loaded here, once, and the typed `Settings` is passed down. Every bad input ends
 in one stderr line starting `error: ` and exit code 2, with nothing written: report and output
 files are written only at the end, atomically (`write_json_atomic`).
+
+SIGINT (Ctrl-C) and SIGTERM end a command the same way, at once: a match writes its `--report`
+so far (`interrupted` true), an eval, ablation or tournament its finished rows (`interrupted`
+true, the `cancelled` seeds, variants or matches), each file atomically; the exit code is 130.
+The pools' workers leave the signal to this process, which terminates them. A second signal
+while the command winds down is ignored, so that the files get written (SIGKILL stops at once
+and writes nothing).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
+import signal
 import sys
-from collections.abc import Sequence
+import threading
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import NoReturn, get_args
 
@@ -35,27 +45,59 @@ COMMANDS = ("settings", "diagram", "eval", "tournament", "tune", "calibrate", "p
             "plot")
 # Option dests that feed the settings (see settings.CLI_OPTIONS), plus the files around them.
 SETTINGS_OPTIONS = ("team", "seed", "backend", "gui", "duration", "strategy",
-                    "opponent", "opponent_config", "opponent_overrides", "profile")
+                    "opponent", "opponent_config", "opponent_overrides", "profile", "fault")
 COMMON_OPTIONS = SETTINGS_OPTIONS + ("config", "overrides", "report")
 VIEW_OPTIONS = ("record", "record_fps", "log")  # a match's video and Rerun log (app.viz)
+INTERRUPTS = (signal.SIGINT, signal.SIGTERM)  # end a command as Ctrl-C does
 
 
 # --- entry ----------------------------------------------------------------------------------
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Parse, load the settings once, dispatch; returns the exit code."""
+    """Parse, load the settings once, dispatch; returns the exit code (130 when SIGINT or
+    SIGTERM interrupted the command)."""
+    with _signals_interrupt():
+        try:
+            args = build_parser().parse_args(argv)
+            return _dispatch(args)
+        except (SettingsError, UsageError) as exc:
+            return _fail(str(exc))
+        except KeyboardInterrupt as exc:
+            print(f"interrupted by {exc.args[0] if exc.args else 'SIGINT'}", file=sys.stderr)
+            return EXIT_INTERRUPTED
+        except BrokenPipeError:  # e.g. `python -m app settings | head`: the reader left
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+            return EXIT_OK
+
+
+@contextlib.contextmanager
+def _signals_interrupt() -> Iterator[None]:
+    """While entered (in the main thread), the first SIGINT or SIGTERM raises
+    KeyboardInterrupt('SIGINT' or 'SIGTERM'); later ones are ignored, so that cancelling,
+    terminating the workers and writing what finished are not cut short. A signal ignored
+    when we start (SIGINT in a shell's background job) stays ignored; the handlers of before
+    come back on exit (tests call main in-process)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    fired: list[int] = []
+
+    def interrupt(signum: int, frame) -> None:
+        if fired:  # winding down already
+            return
+        fired.append(signum)
+        raise KeyboardInterrupt(signal.Signals(signum).name)
+
+    before = {s: signal.getsignal(s) for s in INTERRUPTS}
+    before = {s: h for s, h in before.items() if h not in (signal.SIG_IGN, None)}
+    for s in before:
+        signal.signal(s, interrupt)
     try:
-        args = build_parser().parse_args(argv)
-        return _dispatch(args)
-    except (SettingsError, UsageError) as exc:
-        return _fail(str(exc))
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return EXIT_INTERRUPTED
-    except BrokenPipeError:  # e.g. `python -m app settings | head`: the reader left
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        return EXIT_OK
+        yield
+    finally:
+        for s, handler in before.items():
+            signal.signal(s, handler)
 
 
 def _dispatch(args: argparse.Namespace) -> int:
@@ -169,8 +211,10 @@ def run_match(settings: Settings, report_path: Path | None, observers: list | No
     """Play one match; write the run report to `report_path` (atomically) when given.
     `observers`: app.viz observer factories (video, Rerun log, report traces).
 
-    Exit 0 when the match ran to its end, whatever the score."""
+    Exit 0 when the match ran to its end, whatever the score. Interrupted (SIGINT, SIGTERM):
+    the report so far, `interrupted` true (app.match.report.interrupted_report), exit 130."""
     from app.match import MatchProgress, play, summary_line
+    from app.match.wiring import MatchInterrupted
     from app.backends.base import BackendUnavailable
     from states.robot import BackendError
 
@@ -178,12 +222,19 @@ def run_match(settings: Settings, report_path: Path | None, observers: list | No
 
     try:
         report = play(settings, MatchProgress(settings.match.duration_s), observers)
+    except MatchInterrupted as exc:
+        report = exc.report
     except (BackendError, BackendUnavailable) as exc:
         return _fail(f"backend {settings.backend}: {exc}")
     except ObserverError as exc:  # the match ran, its video or log could not be written
         return _fail(f"--record/--log: {exc}")
     if report_path is not None:
         write_json_atomic(report_path, report)
+    if report.get("interrupted"):
+        kept = f"; the report so far is in {report_path}" if report_path is not None else ""
+        print(f"{report['error']} at {report['elapsed_s']:.1f} s of match time (its last "
+              f"transition){kept}", file=sys.stderr)
+        return EXIT_INTERRUPTED
     print(summary_line(report))
     if report.get("error"):  # the backend went away mid-match: the report says how far it got
         print(f"error: backend {settings.backend}: {report['error']}", file=sys.stderr)
@@ -255,7 +306,7 @@ def run_ablation(settings: Settings, seeds: range, workers: int, out: Path,
     result = ablation.run(settings, seeds, workers, reports=reports)
     write_json_atomic(out, result)
     print(ablation.table(result))
-    return 0
+    return EXIT_INTERRUPTED if result.get("interrupted") else EXIT_OK
 
 
 def run_preflight(settings: Settings) -> int:
@@ -293,14 +344,15 @@ def run_calibrate(settings: Settings, out: Path | None) -> int:
 
 def run_tournament(settings: Settings, strategies: list[str], seeds: range, workers: int,
                    out: Path | None) -> int:
-    """Every ordered pair of strategies head to head, each seed on both sides."""
+    """Every ordered pair of strategies head to head, each seed on both sides. Interrupted:
+    what finished is written, exit 130."""
     from app.commands import tournament
 
     result = tournament.run(settings, strategies, seeds, workers)
     if out is not None:
         write_json_atomic(out, result)
     print(tournament.table(result))
-    return 0
+    return EXIT_INTERRUPTED if result.get("interrupted") else EXIT_OK
 
 
 # --- output files ---------------------------------------------------------------------------
@@ -396,6 +448,9 @@ def _add_common(parser: argparse.ArgumentParser, skip: Sequence[str] = ()) -> No
     g.add_argument("--profile", choices=REALISM_PROFILES, default=q,
                    help="realism profile of the simulated arena (= realism.profile; explicit "
                         "realism fields win)")
+    g.add_argument("--fault", dest="fault", action="append", metavar="NAME@T[:ARGS]",
+                   default=q, help="inject a fault into the simulated match (repeatable; "
+                                   "settings.faults lists the forms)")
     s = parser.add_argument_group("settings sources (later wins)")
     s.add_argument("--config", metavar="FILE", default=q, help="TOML settings file")
     s.add_argument("--set", dest="overrides", action="append", metavar="dotted.key=value",

@@ -71,19 +71,36 @@ def run(settings: Settings, seeds: range, workers: int,
     """Every variant's eval over the same seeds; returns {"variants": {name: eval JSON},
     "table": [one row per variant]}. With `reports` (an existing folder), each match's run
     report goes to its variant's subfolder there (REPORTS/VARIANT/TEAM_seedN.json): the
-    variants play the same seeds."""
-    results = {}
-    for name, s in variants(settings).items():
+    variants play the same seeds.
+
+    Interrupted (Ctrl-C, SIGTERM): the variants played so far, the last one's eval with its
+    finished rows (itself `interrupted`), `interrupted` true and the `cancelled` variants (not
+    played, or stopped before any match finished)."""
+    results: dict[str, dict[str, Any]] = {}
+    planned = variants(settings)
+    interrupted = False
+    for name, s in planned.items():
         kwargs: dict[str, Any] = {} if worker is None else {"worker": worker}
         if reports is not None:
             kwargs["reports"] = reports / name
             kwargs["reports"].mkdir(exist_ok=True)
-        results[name] = evaluation.run(s, seeds, workers, **kwargs)
-        if results[name].get("interrupted"):  # Ctrl-C: the eval kept its rows, we stop
-            raise KeyboardInterrupt
-    return {"team": settings.team, "strategy": settings.strategy.name,
-            "profile": settings.realism.profile, "seeds": [seeds.start, seeds.stop],
-            "variants": results, "table": rows(results)}
+        try:
+            results[name] = evaluation.run(s, seeds, workers, **kwargs)
+        except KeyboardInterrupt:  # outside the eval's matches: this variant has no rows
+            if not results:
+                raise
+            interrupted = True
+            break
+        if results[name].get("interrupted"):  # the eval kept its rows; the rest is not played
+            interrupted = True
+            break
+    out = {"team": settings.team, "strategy": settings.strategy.name,
+           "profile": settings.realism.profile, "seeds": [seeds.start, seeds.stop],
+           "variants": results, "table": rows(results)}
+    if interrupted:
+        out["interrupted"] = True
+        out["cancelled"] = [name for name in planned if name not in results]
+    return out
 
 
 def rows(results: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
@@ -117,6 +134,9 @@ def table(result: dict[str, Any]) -> str:
         lines.append(f"| {r['effect']} | {r['mean']:.0f} | {r['change']:+.0f} | "
                      f"{r['violations']} | {r['crashes']} | {_mm(r['position_error_mm_median'])} "
                      f"| {_mm(r['position_error_mm_p95'])} |")
+    if result.get("interrupted"):
+        lines += ["", f"interrupted: the last row counts its finished matches only; not "
+                  f"played: {', '.join(result['cancelled']) or '-'}"]
     return "\n".join(lines)
 
 

@@ -118,11 +118,13 @@ def make(name: str, workers: int | None = None, address: str | None = None):
 
 class _StopAsInterrupt:
     """While entered, SIGTERM (`kill`, a batch system's stop) is handled as Ctrl-C is: the run
-    cancels what is outstanding, keeps what finished, and the engine shuts down."""
+    cancels what is outstanding, keeps what finished, and the engine shuts down. A SIGTERM
+    handler already set (app.cli's) is left in place."""
 
     def __enter__(self) -> None:
         self._old = None
-        if threading.current_thread() is threading.main_thread():
+        if (threading.current_thread() is threading.main_thread()
+                and signal.getsignal(signal.SIGTERM) is signal.SIG_DFL):
             self._old = signal.signal(signal.SIGTERM, _raise_interrupt)
 
     def __exit__(self, *exc) -> None:
@@ -131,7 +133,7 @@ class _StopAsInterrupt:
 
 
 def _raise_interrupt(signum, frame) -> None:
-    raise KeyboardInterrupt
+    raise KeyboardInterrupt("SIGTERM")
 
 
 # --- local: a process pool (or this process, for one worker) -------------------------------
@@ -202,7 +204,9 @@ class LocalEngine:
                     on_result(futures[fut], outcome)
         except KeyboardInterrupt:
             for fut, key in futures.items():  # finished before the interrupt: still reported
-                if fut not in reported and fut.done() and not fut.cancelled():
+                if fut not in reported and fut.done() and not fut.cancelled() and not (
+                        # its worker died of the same signal (sent to the process group)
+                        isinstance(fut.exception(), cf.process.BrokenProcessPool)):
                     reported.add(fut)
                     on_result(key, _future_outcome(fut))
             self._close(kill=True)

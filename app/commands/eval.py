@@ -3,7 +3,9 @@ pool, or Ray), one summary per seed, an aggregate.
 
 A crash in one match is caught in its worker and recorded in its row (`error`); a worker that
 dies becomes a crash row too; the others go on. Each worker builds its own simulator (nothing
-is shared between processes). Ctrl-C cancels what is outstanding and keeps what finished.
+is shared between processes). Ctrl-C or SIGTERM cancels what is outstanding and keeps what
+finished; a report in `--reports` is whole or absent (app.files writes it atomically, a signal
+waiting until it is in place).
 """
 
 from __future__ import annotations
@@ -202,7 +204,8 @@ def run(
     section 5. With `reports` (an existing folder), `worker(settings_json, seed, reports=...)`
     also writes each match's run report there.
 
-    Interrupted (Ctrl-C): the finished rows only, `interrupted` true and the `cancelled` seeds."""
+    Interrupted (Ctrl-C, SIGTERM): the finished rows only, `interrupted` true and the
+    `cancelled` seeds."""
     from app.commands import engines
 
     if reports is not None:  # a module-level function and a str: picklable for any engine

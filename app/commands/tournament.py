@@ -1,5 +1,5 @@
 """`python -m app tournament`: every ordered pair of strategies head to head, each seed on both
-sides, in a process pool.
+sides, in a local process pool (app/commands/engines.py).
 
 A match is one (seed, blue strategy, red strategy); the ordered pair (a, b) is seen from a's
 side in the matches where a plays blue against b and where a plays red against b, so each
@@ -15,13 +15,13 @@ match counts for two pairs (or twice for one, in self-play) and is played once. 
                "red": {...}, "result": "win" | "loss" | "draw" (blue's), "elapsed_s",
                "wall_s", "error": null or the message}, ...]}
 
-Pairs come in the order (strategies[i], strategies[j]) for i, then j.
+Pairs come in the order (strategies[i], strategies[j]) for i, then j. Interrupted (Ctrl-C,
+SIGTERM): the runs and pairs of the finished matches only, `"interrupted": true` and
+`"cancelled": [{"seed", "blue", "red"}, ...]`, the matches not played.
 """
 
 from __future__ import annotations
 
-import concurrent.futures as cf
-import multiprocessing as mp
 import statistics
 import sys
 import time
@@ -47,6 +47,14 @@ def _side(strategy: str, score, stacked, safety) -> dict[str, Any]:
             "violations": safety.get("violations"), "counts": safety.get("counts")}
 
 
+def _crash_row(seed: int, blue: str, red: str, error: str, wall_s: float | None,
+               trace: str | None) -> dict[str, Any]:
+    """The row of a match that did not finish: no scores, the error recorded."""
+    row = {"seed": seed, "blue": _side(blue, 0, None, None), "red": _side(red, 0, None, None),
+           "result": None, "elapsed_s": None, "wall_s": wall_s, "error": error}
+    return row | ({"traceback": trace} if trace else {})
+
+
 def _play_match(settings_json: str, seed: int, blue: str, red: str) -> dict[str, Any]:
     """Worker: one match; never raises (a crash becomes the row's error)."""
     from app.match import play
@@ -56,11 +64,8 @@ def _play_match(settings_json: str, seed: int, blue: str, red: str) -> dict[str,
     try:
         report = play(settings)
     except Exception as exc:  # recorded: one crash must not stop the tournament
-        return {"seed": seed, "blue": _side(blue, 0, None, None), "red": _side(red, 0, None, None),
-                "result": None, "elapsed_s": None,
-                "wall_s": round(time.perf_counter() - start, 2),
-                "error": f"{type(exc).__name__}: {exc}",
-                "traceback": traceback.format_exc(limit=8)}
+        return _crash_row(seed, blue, red, f"{type(exc).__name__}: {exc}",
+                          round(time.perf_counter() - start, 2), traceback.format_exc(limit=8))
     opp = report["opponent"]
     return {"seed": seed,
             "blue": _side(blue, report["score"], report["stacked"], report["safety"]),
@@ -122,32 +127,33 @@ def run(
     worker: Callable[[str, int, str, str], dict[str, Any]] = _play_match,
     stream: TextIO | None = None,
 ) -> dict[str, Any]:
-    """Every (seed, blue strategy, red strategy) once; returns the tournament JSON."""
+    """Every (seed, blue strategy, red strategy) once, on a local engine of `workers` processes
+    (one: this process); returns the tournament JSON. A match that raised, or whose worker
+    died, is a crash row. Interrupted (Ctrl-C, SIGTERM): the finished matches only,
+    `interrupted` true and the `cancelled` ones."""
+    from app.commands import engines
+
     stream = sys.stderr if stream is None else stream
     blob = settings.model_dump_json()
     jobs = [(s, blue, red) for s in seeds for blue in strategies for red in strategies]
     rows: dict[tuple, dict[str, Any]] = {}
-    if workers == 1:
-        for job in jobs:
-            rows[job] = worker(blob, *job)
-            _progress(stream, len(rows), len(jobs), rows[job])
-    else:
-        ctx = mp.get_context("spawn")
-        with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-            futures = {pool.submit(worker, blob, *job): job for job in jobs}
-            for fut in cf.as_completed(futures):
-                job = futures[fut]
-                try:
-                    rows[job] = fut.result()
-                except Exception as exc:  # the worker process itself died
-                    s, blue, red = job
-                    rows[job] = {"seed": s, "blue": _side(blue, 0, None, None),
-                                 "red": _side(red, 0, None, None), "result": None,
-                                 "elapsed_s": None, "wall_s": None,
-                                 "error": f"worker died: {type(exc).__name__}: {exc}"}
-                _progress(stream, len(rows), len(jobs), rows[job])
-    runs = [rows[job] for job in jobs]
-    return {"strategies": list(strategies), "pairs": pairs(list(strategies), runs), "runs": runs}
+
+    def record(job: tuple, outcome: Any) -> None:
+        if isinstance(outcome, engines.TaskError):
+            outcome = _crash_row(*job, outcome.message, None, outcome.traceback)
+        rows[job] = outcome
+        _progress(stream, len(rows), len(jobs), outcome)
+
+    with engines.LocalEngine(workers) as pool:
+        finished = pool.run(worker, {job: (blob, *job) for job in jobs}, record)
+    runs = [rows[job] for job in jobs if job in rows]
+    result: dict[str, Any] = {"strategies": list(strategies),
+                              "pairs": pairs(list(strategies), runs), "runs": runs}
+    if not finished:
+        result["interrupted"] = True
+        result["cancelled"] = [{"seed": s, "blue": blue, "red": red}
+                               for s, blue, red in jobs if (s, blue, red) not in rows]
+    return result
 
 
 def table(result: dict[str, Any]) -> str:
@@ -161,4 +167,7 @@ def table(result: dict[str, Any]) -> str:
             f"{p['their_mean']:>10.0f} {p['wins']:>3} {p['draws']:>3} {p['losses']:>3} "
             f"{p['our_dynamic_mean']:>7.2f} {p['their_dynamic_mean']:>9.2f} "
             f"{p['our_violations'] + p['their_violations']:>5} {p['crashes']:>5}")
+    if result.get("interrupted"):
+        lines.append(f"interrupted: {len(result['runs'])} matches played, "
+                     f"{len(result['cancelled'])} cancelled")
     return "\n".join(lines)

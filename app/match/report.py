@@ -46,6 +46,36 @@ def run_report(settings: Settings, match_result, wall0: float, elapsed: float,
         "close_looks": list(getattr(match_result.blackboard, "close_looks", [])),
         "transitions": match_result.transitions,
         "failures": match_result.failures,
+        "notices": list(getattr(match_result, "notices", [])),
+        "settings": settings.model_dump(mode="json"),
+    }
+
+
+def interrupted_report(settings: Settings, why: str, transitions: list[dict],
+                       stacked: dict[str, int], wall0: float) -> dict[str, Any]:
+    """The run report of a match stopped by a signal: only what the wiring knew without asking
+    the backend again (it may be in the middle of a call). `interrupted` is true; `error` and
+    `stop_reason` say why (`why`, e.g. 'interrupted by SIGTERM'); `elapsed_s` [s] is the match
+    time of the last transition (the time reached, to within one state); `stacked` what the
+    controller believed it had stacked. No score, blocks, perception, safety or failures: the
+    referee and the controller were not reached."""
+    last = transitions[-1] if transitions else {}
+    return {
+        "team": settings.team,
+        "seed": settings.seed,
+        "backend": settings.backend,
+        "strategy": settings.strategy.name,
+        "interrupted": True,
+        "error": why,
+        "score": None,
+        "stacked": dict(stacked),
+        "duration_s": settings.match.duration_s,
+        "elapsed_s": round(last.get("t", 0.0), 2),
+        "wall_s": round(time.perf_counter() - wall0, 2),
+        "believed_stacked": dict(stacked),
+        "final_state": last.get("dest"),
+        "stop_reason": why,
+        "transitions": list(transitions),
         "settings": settings.model_dump(mode="json"),
     }
 

@@ -16,8 +16,9 @@ from typing import Any, Callable
 from app import backends
 from app.backends.base import RobotParts, Session
 from app.match.audit import AuditedPerception
+from app.match.faults import fault_report
 from app.match.progress import MatchProgress
-from app.match.report import calibration_report, outcome, run_report
+from app.match.report import calibration_report, interrupted_report, outcome, run_report
 from app.match.safety import SafeRobot
 from motion.trajectory import Limits
 from settings.model import Settings
@@ -167,17 +168,61 @@ def opponent_entry(match: Match, settings: Settings, theirs) -> dict[str, Any]:
     return entry
 
 
+class MatchInterrupted(KeyboardInterrupt):
+    """Ctrl-C or SIGTERM stopped the match; `report` is its run report so far
+    (`report.interrupted_report`). A KeyboardInterrupt still, for whoever catches those."""
+
+    def __init__(self, report: dict[str, Any]):
+        super().__init__(report["error"])
+        self.report = report
+
+
+@dataclass
+class _SoFar:
+    """What is known of our side at any moment without asking the backend: the transitions
+    and the blocks the controller believes stacked (a match stopped by a signal reports it)."""
+
+    transitions: list[dict] = field(default_factory=list)
+    stacked: dict[str, int] = field(default_factory=dict)
+    wall0: float = field(default_factory=time.perf_counter)  # [s] the report's wall clock zero
+
+    def tap(self, on_transition: Callable | None) -> Callable:
+        def seen(record: dict, stacked: dict) -> None:
+            self.transitions.append(record)
+            self.stacked = dict(stacked)
+            if on_transition is not None:
+                on_transition(record, stacked)
+
+        return seen
+
+
 def play(settings: Settings, progress: MatchProgress | None = None,
          observers: list | None = None) -> dict[str, Any]:
     """Play one match on the settings' backend; returns the run report (DESIGN section 5).
 
     `observers`: factories of `app.viz.observe.Observer` (video, Rerun log, report traces),
-    for backends whose world can be watched; their report sections are added to the report."""
+    for backends whose world can be watched; their report sections are added to the report.
+    A KeyboardInterrupt (Ctrl-C, or SIGTERM as app.cli raises it, its text naming the signal)
+    ends the match at once and raises MatchInterrupted with the report so far; the observers'
+    files are removed and the backend closed as on any error."""
+    so_far = _SoFar()
+    try:
+        return _play(settings, progress, observers, so_far)
+    except KeyboardInterrupt as exc:
+        if progress is not None:
+            progress.close()
+        why = f"interrupted by {exc.args[0] if exc.args else 'SIGINT'}"
+        raise MatchInterrupted(interrupted_report(settings, why, so_far.transitions,
+                                                  so_far.stacked, so_far.wall0)) from exc
+
+
+def _play(settings: Settings, progress: MatchProgress | None, observers: list | None,
+          so_far: _SoFar) -> dict[str, Any]:
     from app.viz.observe import Watch
 
     backend = backends.load(settings.backend)
     opponent = opponent_settings(settings)  # None unless the other team's Panda plays
-    wall0 = time.perf_counter()
+    so_far.wall0 = wall0 = time.perf_counter()
     with backend.open(settings, opponent) as session, Watch(observers) as watch:
         match = Match(session, settings, opponent)
         ours = match.ours
@@ -186,6 +231,7 @@ def play(settings: Settings, progress: MatchProgress | None = None,
             if opponent is not None:
                 progress.opponent_score_fn = lambda: match.score_so_far(match.other_team)
         hooks = watch.attach(match, progress)  # a no-op without observers
+        hooks["on_transition"] = so_far.tap(hooks["on_transition"])
         match.play(**hooks)  # the start signal, then the match to its end
         result = ours.result
         observed = watch.finish(result)
@@ -223,4 +269,7 @@ def _backend_fields(session: Session, match: Match, settings: Settings) -> dict[
         fields["result"] = outcome(final, theirs, result,
                                    None if match.theirs is None else match.theirs.result)
     fields.update(session.report(settings.team))
+    if "faults" in fields:  # the backend's injections, matched with what we noticed
+        fields["faults"] = fault_report(fields["faults"], result.notices, result.transitions,
+                                        {b["name"] for b in fields["blocks"]})
     return fields
