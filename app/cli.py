@@ -130,6 +130,11 @@ def _dispatch(args: argparse.Namespace) -> int:
         out = _output_path(args.out, "--out")
         settings = _load(args)
         reports = _reports_folder(args.reports) if args.reports else None
+        if getattr(args, "faults_table", False):
+            if args.engine != "local" or args.address is not None or getattr(args, "ablate",
+                                                                              False):
+                raise UsageError("--faults runs on --engine local only, without --ablate")
+            return run_fault_table(settings, args.seeds, args.workers or 1, out, reports)
         if getattr(args, "ablate", False):
             if args.engine != "local" or args.address is not None:
                 raise UsageError("--ablate runs on --engine local only")
@@ -287,6 +292,23 @@ def run_eval(settings: Settings, seeds: range, workers: int | None, out: Path,
         raise UsageError(str(exc)) from None
     write_json_atomic(out, result)
     print(evaluation.table(result))
+    return EXIT_INTERRUPTED if result.get("interrupted") else EXIT_OK
+
+
+def run_fault_table(settings: Settings, seeds: range, workers: int, out: Path,
+                    reports: Path | None = None) -> int:
+    """The fault table (app.commands.fault_table): every fault and a baseline, both teams."""
+    from app.commands import fault_table
+
+    rows = fault_table.table_rows(list(settings.faults))
+    n = len(seeds) * len(fault_table.TEAMS) * (len(rows) + 1)
+    print(f"fault table: {len(rows)} faults + baseline x {len(seeds)} seeds x 2 teams = {n} "
+          "matches", file=sys.stderr)
+    if reports is not None:
+        reports.mkdir(exist_ok=True)
+    result = fault_table.run(settings, seeds, workers, reports)
+    write_json_atomic(out, result)
+    print(fault_table.table(result))
     return EXIT_INTERRUPTED if result.get("interrupted") else EXIT_OK
 
 
@@ -498,6 +520,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ablate", action="store_true",
                    help="play the nominal arena, each realism effect alone and all together; "
                         "print the table")
+    p.add_argument("--faults", dest="faults_table", action="store_true",
+                   help="play the fault table: each fault (the default table, or each --fault "
+                        "given) against a baseline without it, both teams; print the table")
     _add_common(p, skip=("seed", "report"))
     p = sub.add_parser("tournament", help="every ordered pair of strategies head to head")
     p.add_argument("--strategies", type=_strategies, required=True, metavar="A,B",

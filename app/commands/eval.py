@@ -42,6 +42,8 @@ def summarize(report: dict[str, Any]) -> dict[str, Any]:
                                                     "safety")}
         row["result"] = report.get("result")
     row.update(_diagnosis(report))
+    if report.get("faults") is not None:  # the injected faults and what became of them
+        row["faults"] = report["faults"]
     row["error"] = None
     return row
 
@@ -62,6 +64,7 @@ def _diagnosis(report: dict[str, Any]) -> dict[str, Any]:
         "failures": len(failures),
         "failure_reasons": [f.get("reason") for f in failures[:FAILURES_KEPT]],
         "last_block_s": released[-1] if released else None,
+        "recoveries": sum(1 for t in transitions if t.get("dest") == "Recover"),
         "calibration_error": calibration.get("error_vs_true"),
         "safety_states": [{**e, "state": _state_at(transitions, e.get("t"))}
                           for e in events[:FAILURES_KEPT]],
