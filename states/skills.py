@@ -237,6 +237,7 @@ class Skills:
         give_up = self.time() + CAMERA_WAIT_S if deadline is None else deadline
         since = None  # [s] when this request first got no fresh frame
         while True:
+            asked = self.time()
             try:
                 frame = self.robot.camera()
                 self._digest = _digest(frame.image)
@@ -249,7 +250,7 @@ class Skills:
                     self._camera_bad = False
                 return frame
             now = self.time()
-            since = now if since is None else since
+            since = asked if since is None else since
             if not self._camera_bad and now - since >= CAMERA_NOTICE_S:
                 self.note("camera", why)  # a camera at 30 fps gives a new frame in 33 ms
                 self._camera_bad = True
