@@ -66,6 +66,21 @@ def turntable_stalled(c: Context) -> str:
     return ""
 
 
+def _note_stall(c: Context, stall: str) -> None:
+    """A stall noticed (once), and the turntable turning again after one."""
+    last = next((n for n in reversed(c.skills.notices) if n["what"] == "turntable"), None)
+    stalled = last is not None and not last["recovered"]
+    if stall and not stalled:
+        c.skills.note("turntable", stall)
+    elif not stall and stalled and turntable_stalled(c) == "" and _speed_known(c):
+        c.skills.note("turntable", "turning again", recovered=True)
+
+
+def _speed_known(c: Context) -> bool:
+    speed = getattr(c.skills.perception, "turntable_speed", None)
+    return speed is not None and speed() is not None
+
+
 def _intercept(c: Context, plan: DynamicPlan, names: list[str]):
     """(grasp, q_pregrasp, q_above) of the earliest intercept the arm can make in time whose block's
     predicted pose at the grasp is certain to the plan's `sigma_max` (1-sigma), or None.
@@ -199,6 +214,7 @@ def dynamic_wait(c: Context) -> str:
         if lazy and in_view:  # one frame is no track to reach for: look again, fully, now
             continue
         stall = turntable_stalled(c)
+        _note_stall(c, stall)
         if stall:  # nothing of ours should touch it: stay back at the hover, watch afresh
             _fail(c, f"{stall}: holding back at the watching pose, tracks forgotten")
             sk.perception.forget_turntable()
