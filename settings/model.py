@@ -202,6 +202,11 @@ class SimSettings(_Group):
         "before solver_iterations once one iteration changes the impulses by less than this "
         "(sum of squares); 1e-7 is PyBullet's own default"
     )
+    sleep_after_s: float = Field(
+        0.25, ge=0, le=10, description="[s] blocks settled this long, in contact only with "
+        "settled blocks and static bodies, are put to sleep (app.backends.sim.sleep); 0: only "
+        "Bullet's own 2 s timer; a contact from a moving body wakes them, as Bullet does"
+    )
     charge_compute: bool = Field(
         True, description="controller compute time advances the match clock (as on hardware)"
     )

@@ -131,8 +131,7 @@ class FaultInjector:
         bx, by = layout.base_xy(a, self.team)
         away = math.atan2(y - by, x - bx) + self.rng.uniform(-BUMP_SPREAD, BUMP_SPREAD)
         v = (BUMP_SPEED * math.cos(away), BUMP_SPEED * math.sin(away), 0.0)
-        for _, b, _ in on:
-            w.p.changeDynamics(b.body, -1, activationState=pb.ACTIVATION_STATE_WAKE_UP)
+        w.wake([b.body for _, b, _ in on])
         # a push over PUSH_STEPS steps (a velocity reset of a block resting on another is
         # undone by the next step's contact solve: measured, it moved 0.003 mm)
         self._push = (top.body, [a.block_mass * c / (PUSH_STEPS * w.dt) for c in v], PUSH_STEPS)

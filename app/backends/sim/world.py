@@ -22,6 +22,7 @@ from states.robot import BackendError
 from app.backends.sim import assets, camera, layout
 from app.backends.sim.realism import WorldRealism
 from app.backends.sim.quiet import c_output_silenced
+from app.backends.sim.sleep import Settler
 from motion import kinematics, panda
 from settings.model import Settings
 
@@ -112,6 +113,8 @@ class SimWorld:
         self.blocks: dict[str, BlockBody] = {}
         for spec in layout.arena_blocks(self.arena, settings.seed):
             self.blocks[spec.name] = self._block(self._on_true_surface(spec))
+        self.settler = (Settler(self, settings.sim.sleep_after_s)
+                        if settings.sim.sleep_after_s > 0 else None)
         self.check_kinematics(settings.team)
         if self.gui:
             self._gui_ready()
@@ -281,6 +284,8 @@ class SimWorld:
                     targetVelocity=self.realism.turntable_target(self.t))
             self._step_simulation()
             self.steps += 1
+            if self.settler is not None:
+                self.settler.check()
             for f in self.on_step:
                 f()
             if self.gui:
@@ -333,7 +338,15 @@ class SimWorld:
             body, T_world_block[:3, 3].tolist(), quat_from_matrix(T_world_block[:3, :3])
         )
         self.p.resetBaseVelocity(body, (0, 0, 0), (0, 0, 0))
-        self.p.changeDynamics(body, -1, activationState=pb.ACTIVATION_STATE_WAKE_UP)
+        self.wake([body])
+
+    def wake(self, bodies) -> None:
+        """Wake bodies (a fault's push: a force alone does not wake a sleeping body), and keep
+        the early sleep off them until they have settled afresh."""
+        for body in bodies:
+            self.p.changeDynamics(body, -1, activationState=pb.ACTIVATION_STATE_WAKE_UP)
+            if self.settler is not None:
+                self.settler.woken(body)
 
     def turntable_angle(self) -> float:
         """[rad] the disk's joint angle."""
