@@ -406,3 +406,78 @@ def test_a_match_with_a_slipping_grasp_notices_it_and_goes_on(tmp_path):
     assert report["safety"]["violations"] == 0
     assert report["stacked"]["static"] >= 2  # it went on stacking
     assert pb is not None
+
+
+# -- the controller's answers to the nudge and the stall -------------------------------------------
+
+def _detection(name, T):
+    from states.blackboard import Detection
+
+    return Detection(name, int(name[4:].split("_")[0]), "static", T, 0.0, 1, 1, 1.0)
+
+
+@pytest.mark.parametrize("axis", [0, 1])
+def test_a_static_grasp_turns_its_fingers_away_from_a_close_neighbour(axis):
+    """A neighbour 70 mm off along either face axis: the open fingers (along TCP y) end up
+    across the line to it, never pointing at it, and the grasp keeps its clearance."""
+    from states.blackboard import Blackboard
+    from states.strategies import get_strategy
+    from states.strategies.tower import NEIGHBOUR_CLEARANCE
+
+    settings = load_settings()
+    st = get_strategy("tower")(settings)
+    bb = Blackboard(team="blue", match_end=240.0)
+    T = block_pose(0.55, 0.17)
+    N = T.copy()
+    N[axis, 3] += 0.07
+    bb.detections = {"cube0_static": _detection("cube0_static", T),
+                     "cube1_static": _detection("cube1_static", N)}
+    g = st.grasp(bb, bb.detections["cube0_static"])
+    toward = np.eye(3)[axis]
+    assert abs(g.T_grasp[:3, 1] @ toward) < 0.1  # the finger axis is across the neighbour
+    heights = (settings.offsets.pregrasp_height, settings.offsets.retract_height)
+    assert st.clears(g.T_grasp, [N], heights)
+    assert NEIGHBOUR_CLEARANCE > 0
+    alone = st.grasp(Blackboard(team="blue", match_end=240.0), bb.detections["cube0_static"])
+    assert np.allclose(alone.T_grasp, st.top_down(T[:3, 3] - [0, 0, settings.offsets.grasp_depth]))
+
+
+def test_the_recent_speed_shows_a_stall_the_full_fit_lags_behind():
+    from app.perception.turntable import TurntableTracker
+
+    tr = TurntableTracker((0.0, 0.0), omega_prior=0.0523, window_s=12.0)
+    for k in range(130):  # 10 s turning at 0.05 rad/s, then 3 s held still
+        t = 0.1 * k
+        a = 0.05 * min(t, 10.0)
+        T = np.eye(4)
+        T[:3, 3] = (0.3 * np.cos(a), 0.3 * np.sin(a), 0.225)
+        tr.add("cube8_dynamic", t, T)
+    assert tr.omega > 0.03  # the full window still says turning
+    omega, sigma = tr.recent_omega(2.0)
+    assert abs(omega) < 1e-3 and sigma < 1e-3
+
+
+def test_block_nudge_keeps_away_from_our_hand(world):
+    """With the hand lowered over a static block, that block is never the one nudged, and no
+    block is nudged to within NUDGE_HAND of the hand."""
+    from app.backends.sim.faults import NUDGE_HAND
+    from app.backends.sim.world import HAND_LINK
+    from motion import kinematics
+
+    target = world.block_pose("cube0_static")
+    T_base = np.linalg.inv(layout.T_world_base(world.arena, "blue")) @ target
+    T_tcp = np.eye(4)
+    T_tcp[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    T_tcp[:3, 3] = T_base[:3, 3] + (0, 0, 0.08)
+    set_arm(world, "blue", kinematics.inverse(T_tcp, panda.Q_NEUTRAL))
+    world.step(24)
+    hand = np.array(world.p.getLinkState(world.robots["blue"], HAND_LINK)[0][:2])
+    for seed in range(6):
+        inj = FaultInjector(world, "blue", ["block_nudge@0:0.05"], seed, lambda: 1.0)
+        world.step(1)
+        rec = inj.records[0]
+        assert rec.get("block") != "cube0_static"
+        if "block" in rec:
+            xy = world.block_pose(rec["block"])[:2, 3]
+            assert np.hypot(*(xy - hand)) > NUDGE_HAND
+        world.on_step.remove(inj._tick)

@@ -269,9 +269,12 @@ class Perception:
         return rotate_about(detection.T_base_block, self.regions.turntable_centre,
                             self.turntable.omega * (t - detection.t))
 
-    def turntable_speed(self) -> tuple[float, float] | None:
+    def turntable_speed(self, recent_s: float | None = None) -> tuple[float, float] | None:
         """([rad/s] the turntable's measured angular velocity, its 1-sigma), None before the
-        tracker has a fit (the configured speed is only its prior)."""
+        tracker has a fit (the configured speed is only its prior). With `recent_s`, over the
+        last recent_s [s] of samples only (None when they span too little)."""
+        if recent_s is not None:
+            return self.turntable.recent_omega(recent_s)
         if not self.turntable.fitted:
             return None
         return self.turntable.omega, self.turntable.omega_sigma

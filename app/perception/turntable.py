@@ -124,6 +124,22 @@ class TurntableTracker:
         self._omega_unwrap = self._fit[1]
         return self._fit
 
+    def recent_omega(self, window_s: float) -> tuple[float, float] | None:
+        """([rad/s] angular velocity over the last window_s of samples only, its 1-sigma), or
+        None when no block's samples span MIN_SPAN_S in it: a change of speed (a stall) shows
+        here within window_s, where the full window's fit lags behind."""
+        if not self._samples:
+            return None
+        t_new = max(q[-1].t for q in self._samples.values())
+        rows = [(n, s) for n, q in self._samples.items() for s in q if s.t >= t_new - window_s]
+        spans: dict[str, list[float]] = {}
+        for n, s in rows:
+            spans.setdefault(n, []).append(s.t)
+        if not any(max(ts) - min(ts) >= MIN_SPAN_S for ts in spans.values()):
+            return None
+        _, x, cov, _, _, _ = self._solve(rows)
+        return float(x[0]), math.sqrt(max(float(cov[0, 0]), 0.0))
+
     @property
     def fitted(self) -> bool:
         """True once some block's samples span MIN_SPAN_S within the window."""

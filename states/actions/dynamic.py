@@ -26,6 +26,7 @@ INTERCEPT_ROUNDS = 3  # [1] rounds of settling an intercept's timing
 # swept within 9 mm of the block coming to the grasp (red seed 2, charging off) and, on a
 # loaded machine, into it (red seeds 2 and 4, the block knocked over at 46-50 s)
 PREGRASP_RISE = 0.06
+RECENT_S = 2.0  # [s] the turntable's speed is also judged over this last stretch of frames
 STALL_RATIO = 0.6  # [1] a turntable measured turning slower than this share of its configured
 # speed (and surely so: by 3 sigma) has stalled (something presses on it)
 
@@ -54,16 +55,26 @@ def turntable_stalled(c: Context) -> str:
     """Why the turntable is taken to have stalled (measured speed well below the configured
     one), or "" (also while its speed is not measured yet)."""
     speed = getattr(c.skills.perception, "turntable_speed", None)
-    measured = speed() if speed is not None else None
-    if measured is None:
+    if speed is None:
         return ""
-    omega, sigma = measured
     prior = c.settings.arena.turntable_speed
     limit = STALL_RATIO * abs(prior)
-    if abs(omega) + 3.0 * sigma < limit:
-        return (f"turntable stalled: measured {omega:.4f} +/- {sigma:.4f} rad/s, "
-                f"configured {prior:.4f}")
+    for what, measured in (("", speed()), (f" over the last {RECENT_S:g} s", _recent(speed))):
+        if measured is None:
+            continue
+        omega, sigma = measured
+        if abs(omega) + 3.0 * sigma < limit:
+            return (f"turntable stalled: measured {omega:.4f} +/- {sigma:.4f} rad/s{what}, "
+                    f"configured {prior:.4f}")
     return ""
+
+
+def _recent(speed):
+    """The speed over the last RECENT_S (None where perception cannot say)."""
+    try:
+        return speed(recent_s=RECENT_S)
+    except TypeError:  # a perception without the recent window
+        return None
 
 
 def _note_stall(c: Context, stall: str) -> None:

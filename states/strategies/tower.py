@@ -32,7 +32,7 @@ import numpy as np
 
 from motion import grasp, kinematics
 from motion.kinematics import IKError
-from states.blackboard import Blackboard
+from states.blackboard import Blackboard, Detection
 from states.strategies.seed import DYNAMIC_PARAMS, SeedStrategy
 from states.strategy import GraspPlan, PlacePlan
 
@@ -350,17 +350,40 @@ class TowerStrategy(SeedStrategy):
     def dynamic_lift(self) -> float:
         return self._param("dynamic_lift_height")
 
-    def clears(self, T_grasp: np.ndarray, neighbours: list[np.ndarray]) -> bool:
+    def clears(self, T_grasp: np.ndarray, neighbours: list[np.ndarray],
+               heights: tuple[float, float] | None = None) -> bool:
         """Whether the hand, its fingers open, keeps NEIGHBOUR_CLEARANCE from every neighbour
-        (block poses) at the grasp's pre-grasp, grasp and lift poses."""
+        (block poses) at the grasp's pre-grasp, grasp and lift poses (`heights`: the
+        pre-grasp's and the lift's above the grasp; default the turntable's)."""
         if not neighbours:
             return True
-        T_pre, T_lift = grasp.pick_poses(T_grasp, self._param("dynamic_pregrasp_height"),
-                                         self.dynamic_lift())
+        if heights is None:
+            heights = (self._param("dynamic_pregrasp_height"), self.dynamic_lift())
+        T_pre, T_lift = grasp.pick_poses(T_grasp, *heights)
         reach = _HAND_RADIUS + math.sqrt(3) * self.block / 2 + NEIGHBOUR_CLEARANCE
         return all(open_hand_clearance(T, N, self.block) >= NEIGHBOUR_CLEARANCE
                    for T in (T_pre, T_grasp, T_lift) for N in neighbours
                    if np.linalg.norm(N[:3, 3] - T[:3, 3]) < reach)  # nearer ones only
+
+    def grasp(self, bb: Blackboard, detection: Detection) -> GraspPlan:
+        """The top-down grasp along the block's faces, turned a quarter turn when its open
+        fingers would come within NEIGHBOUR_CLEARANCE of another static block there (blocks
+        crowded, or one nudged next to another): measured, a finger brushed the neighbour 64
+        mm from the grasped block's centre."""
+        plan = super().grasp(bb, detection)
+        neighbours = [d.T_base_block for n, d in bb.detections.items()
+                      if n != detection.name and d.kind == "static" and n not in bb.tower_blocks]
+        heights = (self.offsets.pregrasp_height, self.offsets.retract_height)
+        if self.clears(plan.T_grasp, neighbours, heights):
+            return plan
+        quarter = np.eye(4)
+        quarter[:3, :3] = grasp.rot_z(math.pi / 2)
+        turned = plan.T_grasp @ quarter  # about the TCP's z, pointing down
+        if not self.clears(turned, neighbours, heights):
+            return plan  # neither clears: the faces' own
+        T_pre, T_lift = grasp.pick_poses(turned, *heights)
+        return dataclasses.replace(plan, T_pregrasp=T_pre, T_grasp=turned, T_lift=T_lift,
+                                   q_seed=self.seed_for(T_pre))
 
     def safe_pose(self) -> np.ndarray:
         """The seed's safe pose in the static phase; once dynamic, the turntable watching pose.

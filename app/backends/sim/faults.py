@@ -18,6 +18,7 @@ import pybullet as pb
 
 from app import tags
 from app.backends.sim import layout
+from app.backends.sim.world import HAND_LINK
 from settings import faults as spec
 
 BUMP_SPEED = 1.5  # [m/s] the push given to the tower's top block (it slides off the tower)
@@ -29,6 +30,8 @@ STALL_TORQUE = 200.0  # [N m] the hand that holds the turntable still
 NUDGE_TRIES = 24  # [1] directions tried for a nudge that stays on the platform
 NUDGE_EDGE = 0.005  # [m] a nudged block stays this far inside the platform's edge
 NUDGE_CLEARANCE = 1.6  # [block sizes] a nudged block's centre from any other's (> sqrt 2)
+NUDGE_HAND = 0.12  # [m] a nudge moves no block within this of our hand, nor to there: a block
+#                   pushed into a descending hand is a collision no controller avoids
 ON_SURFACE_TOL = 0.01  # [m] a block "rests on" a surface when its centre is this close
 
 
@@ -145,16 +148,17 @@ class FaultInjector:
         top = w._surface_z(f"{self.team}_static_platform")
         robots = set(w.robots.values())
         half = a.platform_size / 2
+        hand = np.array(w.p.getLinkState(w.robots[self.team], HAND_LINK)[0][:2])
 
-        def resting(b) -> bool:  # on our static platform, and not in a hand
+        def resting(b) -> bool:  # on our static platform, and not at (or in) our hand
             x, y, z = w.block_pose(b.name)[:3, 3]
             return (abs(z - top - a.block_size / 2) < ON_SURFACE_TOL and abs(x - cx) < half
-                    and abs(y - cy) < half
+                    and abs(y - cy) < half and np.hypot(x - hand[0], y - hand[1]) > NUDGE_HAND
                     and not any(cp[2] in robots for cp in w.contacts(b.body)))
 
         resting = [b for b in self._ours("static") if resting(b)]
         if not resting:
-            self._inject(i, skipped="no static block left on the platform")
+            self._inject(i, skipped="no static block on the platform away from our hand")
             return
         block = resting[int(self.rng.integers(len(resting)))]
         T = w.block_pose(block.name)
@@ -168,7 +172,8 @@ class FaultInjector:
             x0, y0 = T[0, 3] - cx, T[1, 3] - cy
             reach = min(_room_along(x0, d[0], room), _room_along(y0, d[1], room))
             step = min(f.distance, reach)
-            while step > 0 and _too_close(T[:2, 3] + step * d, others, a.block_size):
+            while step > 0 and (_too_close(T[:2, 3] + step * d, others, a.block_size)
+                                or np.hypot(*(T[:2, 3] + step * d - hand)) <= NUDGE_HAND):
                 step -= a.block_size / 10  # short of the block in the way
             step = max(step, 0.0)
             if best is None or step > best[0]:
