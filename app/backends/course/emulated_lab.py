@@ -19,8 +19,10 @@ import numpy as np
 from app.backends.course import adapter as franka
 from app.backends.course import emulation as emu
 from app.backends.sim import SimRobot, SimWorld, realism
+from app.backends.sim.faults import FaultInjector
 from app.backends.sim.referee import score
 from settings.model import Settings
+from states.robot import CameraUnavailable
 
 
 def camera_offset(settings: Settings) -> np.ndarray:
@@ -43,10 +45,18 @@ class CourseEmulation:
         lab_pipeline = Perception(settings.arena, settings.team)
         self.detector = emu.EmulatedObjectDetector(self.camera, lab_pipeline.estimate)
         # the adapter's image source: the hardware's decoding, fed by the emulated topics
-        self.image_source = franka.ImageSource(poll=self.camera.publish)
+        self.image_source = franka.ImageSource(poll=self.publish)
         self.topics.subscribe(f.image_topic, self.image_source.on_image)
         self.topics.subscribe(f.camera_info_topic, self.image_source.on_info)
         self.settings = settings
+
+    def publish(self) -> None:
+        """A frame on the topics, or none while the camera is dark (a fault): the image source
+        keeps the last one it had, as rospy's subscriber does."""
+        try:
+            self.camera.publish()
+        except CameraUnavailable:
+            pass
 
     def startup_check(self) -> np.ndarray:
         return franka.startup_check(self.arm, self.detector, self.image_source,
@@ -92,6 +102,13 @@ class EmulatedCourse:
             self.plant = SimRobot(self.world)
             self.emulation = CourseEmulation(self.plant, settings)
             self.arm, self.detector = self.emulation.arm, self.emulation.detector
+            self.faults = None
+            if settings.faults:  # the world's events, the camera's, and the protective stop
+                self.faults = FaultInjector(self.world, settings.team, settings.faults,
+                                            settings.seed, self.plant._now)
+                self.plant.faults = self.faults
+                self.world.on_step.append(self._stop_arm)
+                self.arm = _StoppableArm(self.arm, self.faults)
             self.camera = camera
             self.emulation.topics.subscribe(f.image_topic, self.camera.on_image)
             self.emulation.topics.subscribe(f.camera_info_topic, self.camera.on_info)
@@ -114,7 +131,7 @@ class EmulatedCourse:
         return {"team": self.settings.team}.get(name)  # the lab's launch file sets `team`
 
     def poll_camera(self) -> None:
-        self.emulation.camera.publish()  # frames are rendered when asked, not at 30 fps
+        self.emulation.publish()  # frames are rendered when asked, not at 30 fps
 
     # -- the simulation's own calls (emulation.*) --------------------------------------------
     def extra(self, name: str, args: list) -> Any:
@@ -130,6 +147,13 @@ class EmulatedCourse:
         if name not in calls:
             raise KeyError(f"emulation.{name}: expected one of {', '.join(calls)}")
         return calls[name](*args)
+
+    def _stop_arm(self) -> None:
+        """An arm_stop fault trips the emulation's collision reflex at its time (once)."""
+        if self.faults.arm_stopped() and self.emulation.arm.reflex is None and not getattr(
+                self, "_tripped", False):
+            self._tripped = True
+            self.emulation.arm.trip_reflex("injected fault: protective stop")
 
     def _start(self) -> None:
         self.plant.start()  # the start signal: backend time 0
@@ -151,9 +175,27 @@ class EmulatedCourse:
         return safety
 
     def _report(self) -> dict[str, Any]:
-        return {"charged_compute_s": round(self.plant.charged_s, 2),
-                "emulation": self.emulation.report(),
-                "realism": realism.report(self.world.realism, self.plant.realism)}
+        out = {"charged_compute_s": round(self.plant.charged_s, 2),
+               "emulation": self.emulation.report(),
+               "realism": realism.report(self.world.realism, self.plant.realism)}
+        if self.faults is not None:
+            out["faults"] = self.faults.report()
+        return out
 
     def close(self) -> None:
         self.world.close()
+
+
+class _StoppableArm:
+    """The emulated ArmController under an arm_stop fault: enable_robot() clears the reflex
+    only once the stop's cause is over (before, the real arm stays in its error state)."""
+
+    def __init__(self, arm, faults: FaultInjector):
+        self._arm, self._faults = arm, faults
+
+    def enable_robot(self) -> None:
+        if self._faults.enable():
+            self._arm.enable_robot()
+
+    def __getattr__(self, name: str):
+        return getattr(self._arm, name)
