@@ -481,3 +481,32 @@ def test_block_nudge_keeps_away_from_our_hand(world):
             xy = world.block_pose(rec["block"])[:2, 3]
             assert np.hypot(*(xy - hand)) > NUDGE_HAND
         world.on_step.remove(inj._tick)
+
+
+# -- franka-sim: the emulated lab takes the faults too ---------------------------------------------
+
+def test_the_emulated_lab_trips_a_reflex_it_clears_only_after_the_stop():
+    from app.backends.course.bridge import CameraTopics
+    from app.backends.course.emulated_lab import EmulatedCourse
+
+    settings = load_settings(cli={"team": "blue", "seed": 1, "backend": "franka-sim",
+                                  "opponent": "absent",
+                                  "fault": ["arm_stop@0.2:0.5", "camera_blackout@0.8:0.3"]})
+    course = EmulatedCourse(settings, CameraTopics())
+    try:
+        course.extra("start", [])
+        course.sleep(0.3)
+        assert course.emulation.arm.reflex is not None  # the protective stop, as a reflex
+        course.arm.enable_robot()
+        assert course.emulation.arm.reflex is not None  # its cause lasts until 0.7 s
+        course.sleep(0.5)
+        course.arm.enable_robot()
+        assert course.emulation.arm.reflex is None
+        published = course.emulation.camera.frames
+        course.poll_camera()  # t about 0.8: dark, nothing published (and nothing raised)
+        assert course.emulation.camera.frames == published
+        injected = {f["name"]: f for f in course.extra("report", [])["faults"]}
+        assert injected["arm_stop"]["injected_t"] == 0.2
+        assert injected["arm_stop"]["enabled_t"] >= 0.7 - 1e-6
+    finally:
+        course.close()
