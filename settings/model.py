@@ -147,7 +147,7 @@ class ToleranceSettings(_Group):
 
 
 class StrategySettings(_Group):
-    name: Literal["seed", "tower"] = Field(
+    name: Literal["seed", "tower", "tower-classic"] = Field(
         "tower", description="strategy that makes the choices (states/strategies registry)"
     )
     static_only: bool = Field(False, description="skip the turntable")
@@ -536,9 +536,10 @@ class Settings(_Group):
     """All settings of one match."""
 
     team: Literal["red", "blue"] = Field("blue", description="which side of the arena we play")
-    backend: Literal["pybullet", "franka", "franka-sim"] = Field(
+    backend: Literal["pybullet", "franka", "franka-sim", "mujoco"] = Field(
         "pybullet", description="robot backend (franka-sim: the franka adapter over an "
-                                "emulation of the course API in the simulator)"
+                                "emulation of the course API in the simulator; mujoco: the "
+                                "arena in MuJoCo, the [mujoco] extra)"
     )
     seed: int = Field(0, ge=0, le=2**31 - 1, description="[1] arena randomisation seed")
     match: MatchSettings = Field(default_factory=MatchSettings, description="match timing")
@@ -605,7 +606,7 @@ class Settings(_Group):
 
     @model_validator(mode="after")
     def _course_detector_needs_franka(self) -> "Settings":
-        if self.perception.source == "course" and self.backend == "pybullet":
+        if self.perception.source == "course" and self.backend in ("pybullet", "mujoco"):
             raise ValueError("perception.source 'course' needs backend franka or franka-sim "
                              "(the course's ObjectDetector); the pybullet backend takes 'own'")
         return self

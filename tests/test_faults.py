@@ -510,3 +510,36 @@ def test_the_emulated_lab_trips_a_reflex_it_clears_only_after_the_stop():
         assert injected["arm_stop"]["enabled_t"] >= 0.7 - 1e-6
     finally:
         course.close()
+
+
+def test_the_race_times_each_dynamic_cycle_and_its_legs():
+    """From transitions: the first turntable grasp, each released cycle's legs and length; a
+    cycle that went to Recover is not one."""
+    from app.match.race import race
+
+    def tr(t, source, dest, trigger="ok"):
+        return {"t": t, "source": source, "dest": dest, "trigger": trigger}
+
+    D = "Dynamic_"
+    cycle = lambda t0: [  # noqa: E731
+        tr(t0 + 4.0, D + "DynamicWait", D + "Grasp_Approach"),
+        tr(t0 + 4.1, D + "Grasp_Approach", D + "Grasp_Descend"),
+        tr(t0 + 5.5, D + "Grasp_Descend", D + "Grasp_Close"),
+        tr(t0 + 6.0, D + "Grasp_Close", D + "Grasp_Verify"),
+        tr(t0 + 6.0, D + "Grasp_Verify", D + "Retract", "held"),
+        tr(t0 + 6.5, D + "Retract", D + "Place_Transit"),
+        tr(t0 + 8.0, D + "Place_Transit", D + "Place_Lower"),
+        tr(t0 + 8.4, D + "Place_Lower", D + "Place_Release"),
+        tr(t0 + 8.9, D + "Place_Release", D + "Place_Retreat"),
+        tr(t0 + 9.5, D + "Place_Retreat", D + "DynamicWait")]
+    ts = ([tr(40.0, "Static_Scan", D + "DynamicWait", "cleared")] + cycle(40.0) + cycle(49.5)
+          + [tr(63.5, D + "DynamicWait", D + "Grasp_Approach"),
+             tr(63.6, D + "Grasp_Approach", "Recover", "fail")])
+    out = race(ts)
+    assert out["first_turntable_grasp_s"] == 46.0
+    assert [leg["cycle_s"] for leg in out["dynamic_legs"]] == [9.5, 9.5]
+    leg = out["dynamic_legs"][0]
+    assert (leg["grasp_s"], leg["lift_s"], leg["transit_s"], leg["place_s"]) == (2.0, 0.5, 1.5,
+                                                                                  1.5)
+    assert out["dynamic_cycle_s_mean"] == 9.5
+    assert race([])["first_turntable_grasp_s"] is None

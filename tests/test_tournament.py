@@ -52,9 +52,19 @@ def test_pairs_see_every_match_from_both_sides():
 
 def test_tournament_command_writes_the_json(monkeypatch, tmp_path):
     """`python -m app tournament` prints the table and writes strategies, pairs and runs."""
-    monkeypatch.setattr(tournament, "_play_match", _fake_match)
-    monkeypatch.setattr(tournament.run, "__defaults__",
-                        (_fake_match, io.StringIO()))
+    import app.match
+
+    def play(settings):  # app.match.play's report of the match _fake_match describes
+        row = _fake_match("", settings.seed, settings.strategy.name, settings.opponent.strategy)
+        if row["error"]:
+            raise RuntimeError("boom")
+        side = lambda s: {"score": s["score"], "stacked": s["stacked"],  # noqa: E731
+                          "safety": {"violations": s["violations"], "counts": s["counts"]}}
+        return {**side(row["blue"]), "opponent": side(row["red"]), "result": row["result"],
+                "elapsed_s": row["elapsed_s"], "wall_s": row["wall_s"]}
+
+    monkeypatch.setattr(app.match, "play", play)
+    monkeypatch.setattr("sys.stderr", io.StringIO())  # the progress lines
     out = tmp_path / "t.json"
     assert cli.main(["tournament", "--strategies", "seed,tower", "--seeds", "0:2",
                      "--out", str(out)]) == 0
@@ -114,3 +124,67 @@ def test_pair_figures_count_each_side_s_violations_results_and_contacts():
     viol = {line.split()[0] + " " + line.split()[1]: int(line.split()[-2])
             for line in tournament.table({"pairs": list(pairs.values())}).splitlines()[1:]}
     assert viol == {"seed seed": 22, "seed tower": 10, "tower seed": 10, "tower tower": 0}
+
+
+@pytest.mark.timeout(60)
+def test_the_pairs_count_the_contacts_of_real_matches_on_the_side_that_made_them(monkeypatch):
+    """Two real short matches (tower against seed and seed against tower), a block the test
+    rests against blue's base in each: every blue side has 1 violation, every red side 0, and
+    each pair sees 1 of its own and 1 of the other's; both draws at 0 - 0."""
+    from sim_set_up import touching_bases
+
+    touching_bases(monkeypatch, {"blue": "cube3_static"})
+    s = Settings(seed=0)
+    s.match.duration_s = 0.5
+    s.sim.charge_compute = False
+    out = tournament.run(s, ["seed", "tower"], range(1), 1, stream=io.StringIO())
+    played = [r for r in out["runs"] if r["blue"]["strategy"] != r["red"]["strategy"]]
+    assert len(played) == 2 and all(r["error"] is None for r in out["runs"]), out["runs"]
+    assert [(r["blue"]["violations"], r["red"]["violations"]) for r in out["runs"]] == [
+        (1, 0)] * 4, out["runs"]
+    assert all(r["blue"]["counts"]["contact"] == 1 for r in out["runs"]), out["runs"]
+    pairs = {(p["ours"], p["theirs"]): p for p in out["pairs"]}
+    for key in (("seed", "tower"), ("tower", "seed")):
+        p = pairs[key]
+        assert (p["matches"], p["our_violations"], p["their_violations"]) == (2, 1, 1), p
+        assert (p["wins"], p["draws"], p["losses"]) == (0, 2, 0), p
+    for key in (("seed", "seed"), ("tower", "tower")):  # one match, seen from both sides
+        assert (pairs[key]["our_violations"], pairs[key]["their_violations"]) == (1, 1)
+
+
+def test_the_table_has_one_line_per_pair_under_its_header():
+    """The terminal table: the header, then each pair's figures in its columns (means to the
+    point, dynamic means to two decimals, `viol` both sides' violations)."""
+    pair = {"ours": "tower", "theirs": "seed", "matches": 4, "our_mean": 41234.4,
+            "their_mean": 30000.6, "wins": 2, "draws": 1, "losses": 1, "our_dynamic_mean": 1.234,
+            "their_dynamic_mean": 0.5, "our_violations": 3, "their_violations": 2, "crashes": 1}
+    race = {"our_first_turntable_grasp_s": 41.25, "our_dynamic_cycle_s": 9.84}
+    assert tournament.table({"pairs": [pair, pair | {"ours": "seed"} | race]}).splitlines() == [
+        "ours          theirs        matches  our mean their mean   W   D   L our dyn their dyn "
+        "1st grasp cycle s  viol crash",
+        "tower         seed                4     41234      30001   2   1   1    1.23      0.50 "
+        "        -       -     5     1",
+        "seed          seed                4     41234      30001   2   1   1    1.23      0.50 "
+        "     41.2     9.8     5     1"]
+
+
+def test_a_side_is_its_strategy_score_stacked_and_safety_figures():
+    """_side keeps the strategy, score and stacked, and of the safety section the violations
+    and the counts (None without one)."""
+    safety = {"violations": 3, "counts": {"robot": 1}, "events": ["kept out"]}
+    race = {"first_turntable_grasp_s": 41.2, "dynamic_cycle_s_mean": 9.8, "dynamic_legs": []}
+    assert tournament._side("tower", 5000, {"static": 4}, safety, race) == {
+        "strategy": "tower", "score": 5000, "stacked": {"static": 4}, "violations": 3,
+        "counts": {"robot": 1}, "first_turntable_grasp_s": 41.2, "dynamic_cycle_s_mean": 9.8}
+    assert tournament._side("seed", 0, None, None) == {
+        "strategy": "seed", "score": 0, "stacked": None, "violations": None, "counts": None,
+        "first_turntable_grasp_s": None, "dynamic_cycle_s_mean": None}
+
+
+def test_each_match_is_seen_from_both_sides_with_the_result_flipped():
+    """_views: blue's view with the result, red's with it flipped (a draw stays one; a crashed
+    match has none on either side)."""
+    blue, red = {"strategy": "a"}, {"strategy": "b"}
+    for result, flipped in (("win", "loss"), ("loss", "win"), ("draw", "draw"), (None, None)):
+        assert tournament._views({"blue": blue, "red": red, "result": result}) == [
+            (blue, red, result), (red, blue, flipped)]

@@ -479,3 +479,18 @@ def test_dynamic_first_gives_way_to_the_static_blocks_once():
     bb.now = 10.0
     assert st.turn_static(bb, math.inf) == "the dynamic phase ends"
     assert fresh().go_dynamic(bb)
+
+
+def test_tower_classic_is_tower_with_its_defaults_frozen(monkeypatch):
+    """The reference preset: registered, the same code, its own parameter defaults, so a
+    change of tower's defaults leaves it as it was."""
+    from states.strategies.tower import TOWER_PARAMS
+
+    cls = get_strategy("tower-classic")
+    assert issubclass(cls, get_strategy("tower")) and cls.name == "tower-classic"
+    monkeypatch.setitem(TOWER_PARAMS, "tower_x", 0.42)  # tower's default moves on
+    assert get_strategy("tower")(Settings()).tower_xy[0] == 0.42
+    st = cls(Settings(strategy={"name": "tower-classic"}))
+    assert st.tower_xy == (0.5, -0.1)
+    tuned = cls(Settings(strategy={"name": "tower-classic", "params": {"tower_x": 0.45}}))
+    assert tuned.tower_xy[0] == 0.45  # explicit parameters still apply

@@ -41,10 +41,13 @@ def match_settings(settings: Settings, seed: int, blue: str, red: str) -> Settin
                                        "opponent": opp})
 
 
-def _side(strategy: str, score, stacked, safety) -> dict[str, Any]:
+def _side(strategy: str, score, stacked, safety, race=None) -> dict[str, Any]:
     safety = safety or {}
+    race = race or {}
     return {"strategy": strategy, "score": score, "stacked": stacked,
-            "violations": safety.get("violations"), "counts": safety.get("counts")}
+            "violations": safety.get("violations"), "counts": safety.get("counts"),
+            "first_turntable_grasp_s": race.get("first_turntable_grasp_s"),
+            "dynamic_cycle_s_mean": race.get("dynamic_cycle_s_mean")}
 
 
 def _crash_row(seed: int, blue: str, red: str, error: str, wall_s: float | None,
@@ -68,8 +71,9 @@ def _play_match(settings_json: str, seed: int, blue: str, red: str) -> dict[str,
                           round(time.perf_counter() - start, 2), traceback.format_exc(limit=8))
     opp = report["opponent"]
     return {"seed": seed,
-            "blue": _side(blue, report["score"], report["stacked"], report["safety"]),
-            "red": _side(red, opp["score"], opp["stacked"], opp["safety"]),
+            "blue": _side(blue, report["score"], report["stacked"], report["safety"],
+                          report.get("race")),
+            "red": _side(red, opp["score"], opp["stacked"], opp["safety"], opp.get("race")),
             "result": report["result"], "elapsed_s": report["elapsed_s"],
             "wall_s": report["wall_s"], "error": None}
 
@@ -94,6 +98,10 @@ def pairs(strategies: list[str], runs: list[dict[str, Any]]) -> list[dict[str, A
                 values = list(values)
                 return statistics.fmean(values) if values else 0.0
 
+            def known(key, side):  # the mean over the matches where it happened
+                values = [v[key] for v in side if v.get(key) is not None]
+                return round(statistics.fmean(values), 2) if values else None
+
             out.append({
                 "ours": a, "theirs": b, "matches": len(seen),
                 "our_mean": mean(o["score"] for o, _, _ in ok),
@@ -107,6 +115,12 @@ def pairs(strategies: list[str], runs: list[dict[str, Any]]) -> list[dict[str, A
                 "robot_contacts": sum(((o["counts"] or {}).get("robot", 0)
                                        + (t["counts"] or {}).get("robot", 0)) for o, t, _ in ok),
                 "crashes": len(seen) - len(ok),
+                "our_first_turntable_grasp_s": known("first_turntable_grasp_s",
+                                                     [o for o, _, _ in ok]),
+                "their_first_turntable_grasp_s": known("first_turntable_grasp_s",
+                                                       [t for _, t, _ in ok]),
+                "our_dynamic_cycle_s": known("dynamic_cycle_s_mean", [o for o, _, _ in ok]),
+                "their_dynamic_cycle_s": known("dynamic_cycle_s_mean", [t for _, t, _ in ok]),
             })
     return out
 
@@ -158,14 +172,20 @@ def run(
 
 def table(result: dict[str, Any]) -> str:
     """The terminal table: one line per ordered pair."""
-    lines = [f"{'ours':<10} {'theirs':<10} {'matches':>7} {'our mean':>9} {'their mean':>10} "
-             f"{'W':>3} {'D':>3} {'L':>3} {'our dyn':>7} {'their dyn':>9} {'viol':>5} "
-             f"{'crash':>5}"]
+    lines = [f"{'ours':<13} {'theirs':<13} {'matches':>7} {'our mean':>9} {'their mean':>10} "
+             f"{'W':>3} {'D':>3} {'L':>3} {'our dyn':>7} {'their dyn':>9} {'1st grasp':>9} "
+             f"{'cycle s':>7} {'viol':>5} {'crash':>5}"]
+
+    def fmt(v) -> str:
+        return "-" if v is None else f"{v:.1f}"
+
     for p in result["pairs"]:
         lines.append(
-            f"{p['ours']:<10} {p['theirs']:<10} {p['matches']:>7} {p['our_mean']:>9.0f} "
+            f"{p['ours']:<13} {p['theirs']:<13} {p['matches']:>7} {p['our_mean']:>9.0f} "
             f"{p['their_mean']:>10.0f} {p['wins']:>3} {p['draws']:>3} {p['losses']:>3} "
             f"{p['our_dynamic_mean']:>7.2f} {p['their_dynamic_mean']:>9.2f} "
+            f"{fmt(p.get('our_first_turntable_grasp_s')):>9} "
+            f"{fmt(p.get('our_dynamic_cycle_s')):>7} "
             f"{p['our_violations'] + p['their_violations']:>5} {p['crashes']:>5}")
     if result.get("interrupted"):
         lines.append(f"interrupted: {len(result['runs'])} matches played, "

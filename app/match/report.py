@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from app.match.race import race
 from settings.model import Settings
 
 
@@ -47,6 +48,7 @@ def run_report(settings: Settings, match_result, wall0: float, elapsed: float,
         "transitions": match_result.transitions,
         "failures": match_result.failures,
         "notices": list(getattr(match_result, "notices", [])),
+        "race": race(match_result.transitions),
         "settings": settings.model_dump(mode="json"),
     }
 

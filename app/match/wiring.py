@@ -18,6 +18,7 @@ from app.backends.base import RobotParts, Session
 from app.match.audit import AuditedPerception
 from app.match.faults import fault_report
 from app.match.progress import MatchProgress
+from app.match.race import race
 from app.match.report import calibration_report, interrupted_report, outcome, run_report
 from app.match.safety import SafeRobot
 from motion.trajectory import Limits
@@ -162,6 +163,7 @@ def opponent_entry(match: Match, settings: Settings, theirs) -> dict[str, Any]:
             perception=side.perception.stats(),
             charged_compute_s=round(side.parts.charged_s(), 2),
             failures=r.failures,
+            race=race(r.transitions),
             transitions=r.transitions,
             settings=side.settings.model_dump(mode="json"),
         )

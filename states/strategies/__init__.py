@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 from states.strategies.seed import SeedStrategy
-from states.strategies.tower import TowerStrategy
+from states.strategies.tower import TowerClassicStrategy, TowerStrategy
 from states.strategy import Strategy, UnknownStrategyError
 
 REGISTRY: dict[str, type[Strategy]] = {
     SeedStrategy.name: SeedStrategy, TowerStrategy.name: TowerStrategy,
+    TowerClassicStrategy.name: TowerClassicStrategy,
 }
 
 

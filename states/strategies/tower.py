@@ -234,12 +234,15 @@ class TowerStrategy(SeedStrategy):
                                                    and settings.opponent.plays)
         self._dynamic_done = False
 
+    PARAMS: dict = TOWER_PARAMS  # this strategy's parameter defaults
+    SEED_PARAMS: dict = DYNAMIC_PARAMS  # the seed's, under them
+
     def _tparam(self, key: str):
-        return self.settings.strategy.params.get(key, TOWER_PARAMS[key])
+        return self.settings.strategy.params.get(key, self.PARAMS[key])
 
     def _param(self, key: str) -> float:
         """A dynamic-phase parameter: the settings', else this strategy's, else the seed's."""
-        default = TOWER_PARAMS.get(key, DYNAMIC_PARAMS.get(key))
+        default = self.PARAMS.get(key, self.SEED_PARAMS.get(key))
         return float(self.settings.strategy.params.get(key, default))
 
     # -- lean and depth --------------------------------------------------------------------
@@ -568,3 +571,33 @@ class TowerStrategy(SeedStrategy):
             return f"the tower leans: its top is {1000 * off:.0f} mm off the column"
         return ""
 
+
+
+# `tower` as it stood when it first won every solo seed and lost the head-to-head margins
+# (issue 30): its parameters frozen here, so that every change to `tower` is measured against it
+# in one tournament. Only the defaults are frozen; the code is `tower`'s.
+CLASSIC_PARAMS = {
+    "tower_x": 0.5, "tower_abs_y": 0.1, "leans_deg": (25.0, 30.0, 35.0, 40.0, 45.0),
+    "preplace_heights": (0.1, 0.075, 0.05), "ring_samples": 24,
+    "dynamic_watch_angle_deg": -30.0, "dynamic_watch_inward": 0.1,
+    "dynamic_pregrasp_height": 0.1, "dynamic_lift_height": 0.16, "dynamic_sigma_max": 0.004,
+    "dynamic_commit_s": 10.0, "static_look_distance": 0.18, "dynamic_pregrasp_look": True,
+    "top_follow_max": 0.025, "hand_clearance": 0.012, "dynamic_first": "contested",
+    "dynamic_first_idle_s": 40.0, "static_reserve_s": 60.0, "top_follow_gain": 0.5,
+}
+CLASSIC_SEED_PARAMS = {
+    "dynamic_watch_height": 0.25, "dynamic_watch_inward": 0.05, "dynamic_look_frames": 3,
+    "dynamic_look_interval_s": 0.25, "dynamic_look_wait_s": 1.0, "dynamic_idle_after_s": 30.0,
+    "dynamic_idle_wait_s": 4.0, "dynamic_lead_s": 1.0, "dynamic_zone_deg": 60.0,
+    "dynamic_step_s": 0.25, "dynamic_horizon_s": 40.0, "dynamic_close_lead_s": 0.15,
+    "dynamic_pregrasp_height": 0.06, "dynamic_sigma_max": 0.015,
+    "dynamic_contested_commit_s": 10.0,
+}
+
+
+class TowerClassicStrategy(TowerStrategy):
+    """`tower` with the parameter defaults of 5e58a81, frozen (the reference of issue 30)."""
+
+    name = "tower-classic"
+    PARAMS = CLASSIC_PARAMS
+    SEED_PARAMS = CLASSIC_SEED_PARAMS
