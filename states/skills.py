@@ -104,7 +104,8 @@ class Skills:
         self.dt = 1.0 / robot_settings.control_hz  # [s]
         self.notices: list[dict] = []  # what went wrong in the world, as the skills saw it
         self._last_frame: tuple | None = None  # stale_reason's memory of the last fresh frame
-        self._camera_bad = False  # the last request gave no fresh frame
+        self._camera_bad = False  # the camera is noted as giving no fresh frames
+        self._stale_since: float | None = None  # [s] since when it has given none
         self._digest = b""  # the pixel digest of the frame `frame` returned last
 
     def note(self, what: str, detail: str, recovered: bool = False) -> None:
@@ -235,7 +236,6 @@ class Skills:
         again every CAMERA_RETRY_S until `deadline` (default CAMERA_WAIT_S from now); then
         CameraStale. A stale frame never reaches perception."""
         give_up = self.time() + CAMERA_WAIT_S if deadline is None else deadline
-        since = None  # [s] when this request first got no fresh frame
         while True:
             asked = self.time()
             try:
@@ -248,10 +248,12 @@ class Skills:
                 if self._camera_bad:
                     self.note("camera", "fresh frames again", recovered=True)
                     self._camera_bad = False
+                self._stale_since = None
                 return frame
             now = self.time()
-            since = asked if since is None else since
-            if not self._camera_bad and now - since >= CAMERA_NOTICE_S:
+            if self._stale_since is None:  # kept across looks: a look that could not wait
+                self._stale_since = asked  # starts it, the next one notices
+            if not self._camera_bad and now - self._stale_since >= CAMERA_NOTICE_S:
                 self.note("camera", why)  # a camera at 30 fps gives a new frame in 33 ms
                 self._camera_bad = True
             if now + CAMERA_RETRY_S > give_up:

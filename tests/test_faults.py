@@ -543,3 +543,19 @@ def test_the_race_times_each_dynamic_cycle_and_its_legs():
                                                                                   1.5)
     assert out["dynamic_cycle_s_mean"] == 9.5
     assert race([])["first_turntable_grasp_s"] is None
+
+
+def test_a_look_that_could_not_wait_starts_the_stale_streak_the_next_look_notices():
+    world = FakeWorld({})
+    skills, _, _ = make_skills(world, q0=panda.Q_NEUTRAL)
+    robot = FrozenRobot(world, "freeze", 0.5, 30.0, q0=panda.Q_NEUTRAL)
+    skills.robot = robot
+    skills.look()
+    robot.t = 1.0
+    with pytest.raises(CameraStale):
+        skills.look(deadline=robot.t)  # the pre-grasp look: no time to wait
+    assert not skills.notices
+    robot.t = 1.5
+    with pytest.raises(CameraStale):
+        skills.look(deadline=robot.t)
+    assert [(n["what"], n["t"]) for n in skills.notices] == [("camera", 1.5)]
