@@ -11,19 +11,37 @@ a shared machine), the calls and the time per call. Timers are exclusive: a part
 not include a nested part's (physics stepped inside a camera call counts as physics).
 The timers cost about 2 us a call; the real-time factor is printed both for wall time and for
 CPU time (match seconds per CPU second: what the machine reaches when it is not shared).
+Physics is split by whether a block on our goal platform is awake (Bullet zeroes a sleeping
+body's velocity; sampled every SAMPLE_STEPS steps).
+
+Over many matches, against a baseline commit measured in the same run:
+
+    .venv/bin/python benchmarks/match.py --seeds 0:10 --teams blue,red --baseline HEAD~3 --jobs 2
+
+plays each (team, seed) in its own process (this file, run against a git worktree of the
+baseline for its matches) and prints the medians of the real-time factors and of each part's
+CPU time, and their ratios to the baseline's.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import shutil
+import statistics
+import subprocess
 import sys
+import tempfile
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-PARTS = ("physics", "rendering", "camera effects", "perception", "planning", "safety monitor")
+PARTS = ("physics (tower awake)", "physics (tower asleep)", "rendering", "camera effects",
+         "perception", "planning", "safety monitor")
+SAMPLE_STEPS = 12  # [steps] how often the tower's wakefulness is sampled
+ROOT = Path(__file__).resolve().parents[1]
 
 
 class Timers:
@@ -70,7 +88,17 @@ def instrument(timers: Timers) -> None:
     from app.backends.sim.monitor import SafetyMonitor
     from app.backends.sim.world import SimWorld
 
-    SimWorld.step = timers.wrap("physics", SimWorld.step)
+    awake = timers.wrap("physics (tower awake)", SimWorld.step)
+    asleep = timers.wrap("physics (tower asleep)", SimWorld.step)
+    state = {"n": 0, "awake": True}
+
+    def step(world, n: int = 1):
+        state["n"] += 1
+        if state["n"] % SAMPLE_STEPS == 0:
+            state["awake"] = _tower_awake(world)
+        return (awake if state["awake"] else asleep)(world, n)
+
+    SimWorld.step = step
     for name in ("render", "render_layers"):
         setattr(Renderer, name, timers.wrap("rendering", getattr(Renderer, name)))
     Perception.update = timers.wrap("perception", Perception.update)
@@ -99,6 +127,21 @@ def instrument(timers: Timers) -> None:
                 setattr(mod, attr, new)
 
 
+def _tower_awake(world) -> bool:
+    """Whether a block on our goal platform moves at all (a sleeping body's velocity is 0)."""
+    from app.backends.sim import layout
+
+    cx, cy = layout.goal_platform_xy(world.arena, world.settings.team)
+    half = world.arena.platform_size / 2
+    for b in world.blocks.values():
+        (x, y, _), _ = world.p.getBasePositionAndOrientation(b.body)
+        if abs(x - cx) < half and abs(y - cy) < half:
+            v, w = world.p.getBaseVelocity(b.body)
+            if any(v) or any(w):
+                return True
+    return False
+
+
 def _import_users() -> None:
     """Import every module a match uses, so their by-name imports are found and swapped."""
     import app.backends.pybullet  # noqa: F401
@@ -113,10 +156,17 @@ def _import_users() -> None:
 
 def main(argv=None) -> int:
     """Takes the match options of `python -m app` (--team, --seed, --strategy, --profile,
-    --opponent, --set, ...) plus --json FILE."""
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0], add_help=False)
+    --opponent, --set, ...) plus --json FILE; or --seeds A:B (--teams, --baseline, --jobs)."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0], add_help=False,
+                                 allow_abbrev=False)  # --seed is the match's, not --seeds
     ap.add_argument("--json", type=Path, help="write the figures to this file")
+    ap.add_argument("--seeds", help="A:B: many matches, each in its own process")
+    ap.add_argument("--teams", default="blue,red", help="with --seeds: the teams")
+    ap.add_argument("--baseline", help="with --seeds: a commit measured in the same run")
+    ap.add_argument("--jobs", type=int, default=1, help="with --seeds: processes at once")
     args, rest = ap.parse_known_args(argv)
+    if args.seeds:
+        return many(args, rest)
     from app import cli
 
     match_args = cli.build_parser().parse_args(rest)
@@ -158,6 +208,72 @@ def main(argv=None) -> int:
               f"{v['cpu_s']:8.2f} {100 * v['cpu_s'] / cpu:6.1f}% {calls:>7} {per:>12}")
     if args.json:
         args.json.write_text(json.dumps(out, indent=2) + "\n")
+    return 0
+
+
+def _one(root: Path, script: Path, team: str, seed: int, rest: list[str]) -> dict:
+    """One match in its own process over the code at `root`; its figures."""
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "m.json"
+        cmd = [sys.executable, str(script), "--team", team, "--seed", str(seed), *rest,
+               "--json", str(out)]
+        subprocess.run(cmd, cwd=root, check=True, stdout=subprocess.DEVNULL)
+        return json.loads(out.read_text())
+
+
+def _medians(runs: list[dict]) -> dict:
+    return {"real_time_factor_cpu": statistics.median(r["real_time_factor_cpu"] for r in runs),
+            "real_time_factor_wall": statistics.median(r["real_time_factor_wall"] for r in runs),
+            "cpu_s": statistics.median(r["cpu_s"] for r in runs),
+            "score": statistics.median(r["score"] for r in runs),
+            "violations": sum(r["violations"] for r in runs),
+            "parts": {p: statistics.median(r["parts"].get(p, {}).get("cpu_s", 0.0) for r in runs)
+                      for p in list(PARTS) + ["other"]}}
+
+
+def many(args, rest: list[str]) -> int:
+    """Every (team, seed), here and (with --baseline) at the baseline commit; the medians."""
+    a, b = (int(x) for x in args.seeds.split(":"))
+    teams = args.teams.split(",")
+    cases = [(t, s) for t in teams for s in range(a, b)]
+    trees: dict[str, Path] = {"here": ROOT}
+    tmp = None
+    if args.baseline:
+        tmp = Path(tempfile.mkdtemp(prefix="bench-baseline-"))
+        subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(tmp),
+                        args.baseline], check=True, stdout=subprocess.DEVNULL)
+        shutil.copy(Path(__file__), tmp / "benchmarks" / "match.py")  # this file's timers
+        trees["baseline"] = tmp
+    try:
+        jobs = [(name, root, t, s) for t, s in cases for name, root in trees.items()]
+        with ThreadPoolExecutor(args.jobs) as pool:
+            done = list(pool.map(lambda j: (j[0], _one(j[1], j[1] / "benchmarks" / "match.py",
+                                                       j[2], j[3], rest)), jobs))
+    finally:
+        if tmp is not None:
+            subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(tmp)],
+                           check=False)
+    result = {name: _medians([r for n, r in done if n == name]) for name in trees}
+    result["cases"] = [{"tree": n, **{k: r[k] for k in ("team", "seed", "score", "elapsed_s",
+                                                         "cpu_s", "real_time_factor_cpu")}}
+                       for n, r in done]
+    print(f"{len(cases)} matches per tree ({', '.join(teams)}, seeds {a}-{b - 1}); medians:")
+    names = list(trees)
+    print(f"{'':<24}" + "".join(f"{n:>12}" for n in names)
+          + ("" if len(names) == 1 else f"{'ratio':>10}"))
+    rows = [("real-time factor (CPU)", "real_time_factor_cpu"),
+            ("real-time factor (wall)", "real_time_factor_wall"), ("CPU s", "cpu_s"),
+            ("score", "score"), ("violations (sum)", "violations")]
+    for label, key in rows:
+        vals = [result[n][key] for n in names]
+        ratio = "" if len(vals) == 1 or not vals[1] else f"{vals[0] / vals[1]:10.2f}"
+        print(f"{label:<24}" + "".join(f"{v:12.2f}" for v in vals) + ratio)
+    for part in list(PARTS) + ["other"]:
+        vals = [result[n]["parts"][part] for n in names]
+        ratio = "" if len(vals) == 1 or not vals[1] else f"{vals[0] / vals[1]:10.2f}"
+        print(f"{'  ' + part + ' CPU s':<24}" + "".join(f"{v:12.2f}" for v in vals) + ratio)
+    if args.json:
+        args.json.write_text(json.dumps(result, indent=2) + "\n")
     return 0
 
 
