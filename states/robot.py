@@ -25,6 +25,11 @@ class BackendLost(RuntimeError):
     succeed, so the controller ends the match instead of recovering."""
 
 
+class ArmStopped(BackendError):
+    """The arm stopped following its commands (a protective stop or collision reflex, a
+    refusal): it was held where it is; it may need re-enabling before it moves again."""
+
+
 class CameraUnavailable(BackendError):
     """No camera frame arrived within the camera's timeout (a dark or stalled stream)."""
 

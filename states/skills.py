@@ -13,7 +13,8 @@ from typing import Protocol
 
 import numpy as np
 
-from states.robot import CameraFrame, CameraUnavailable, ExecResult, GripperState, Robot
+from states.robot import (ArmStopped, CameraFrame, CameraUnavailable, ExecResult, GripperState,
+                          Robot)
 from motion import kinematics, panda
 from motion import trajectory as traj
 from settings.model import RobotSettings, SafetySettings, ToleranceSettings
@@ -28,6 +29,8 @@ RELEASED_WIDTH = 0.07  # [m] fingers at least this open after a release
 GRIPPER_SETTLE_S = 0.3  # [s] allowance for the fingers to settle, beyond width / speed
 STOPPED = "protective stop"  # the ExecResult reason of an arm held by a protective stop
 ENABLE_RETRY_S = 0.5  # [s] between attempts to re-enable a stopped arm
+ARM_PROBE_LIFT = 0.02  # [m] the motion that tells a re-enabled arm moves again (the lab's
+#                        stream watch cannot tell a 2 mm move that did not happen)
 CAMERA_RETRY_S = 0.05  # [s] between requests while the camera gives no fresh frame
 CAMERA_NOTICE_S = 0.25  # [s] no fresh frame this long is a camera fault, not a frame's wait
 CAMERA_WAIT_S = 2.0  # [s] a look without a deadline waits this long for a fresh frame
@@ -103,6 +106,7 @@ class Skills:
         self.limits = traj.Limits.scaled(rs.velocity_scale, rs.acceleration_scale, rs.jerk_scale)
         self.dt = 1.0 / robot_settings.control_hz  # [s]
         self.notices: list[dict] = []  # what went wrong in the world, as the skills saw it
+        self.arm_stopped = False  # a motion met a stop and none has moved since
         self._last_frame: tuple | None = None  # stale_reason's memory of the last fresh frame
         self._camera_bad = False  # the camera is noted as giving no fresh frames
         self._stale_since: float | None = None  # [s] since when it has given none
@@ -158,13 +162,41 @@ class Skills:
     # -- motion ---------------------------------------------------------------------------
     def _run(self, trajectory: traj.Trajectory, deadline: float, what: str) -> ExecResult:
         traj.validate(trajectory, self.limits, self.safety.floor_z, self.safety.joint_margin)
-        result = self.robot.execute(trajectory, deadline=deadline)
+        try:
+            result = self.robot.execute(trajectory, deadline=deadline)
+        except ArmStopped as exc:  # the lab's adapter: held, enable_robot() already called
+            self._arm_stopped(f"{what}: {exc}")
+            raise
         if result.ok:
+            if self.arm_stopped:
+                self.arm_stopped = False
+                self.note("arm", "moving again", recovered=True)
             return result
         if result.reason == STOPPED:
-            self.note("arm", f"{what}: {STOPPED}")
+            self._arm_stopped(f"{what}: {STOPPED}")
             self.reenable(deadline)
         raise SkillError(f"{what} stopped: {result.reason} at t={result.t:.2f} s")
+
+    def _arm_stopped(self, why: str) -> None:
+        if not self.arm_stopped:
+            self.note("arm", why)
+        self.arm_stopped = True
+
+    def wait_for_arm(self, deadline: float) -> bool:
+        """After a stop: re-enable the arm and try a 2 cm lift, every ENABLE_RETRY_S until it
+        moves or the deadline; whether it moves (a stop that lasts must not use up Recover's
+        tries in a second). Without a stop, True at once."""
+        while self.arm_stopped:
+            try:
+                if self.robot.enable():
+                    self.lift(ARM_PROBE_LIFT, deadline)  # clears arm_stopped when it moves
+                    continue
+            except (SkillError, ArmStopped, traj.TrajectoryError, kinematics.IKError):
+                pass
+            if self.time() + ENABLE_RETRY_S > deadline:
+                return False
+            self.robot.wait(ENABLE_RETRY_S)
+        return True
 
     def reenable(self, deadline: float) -> bool:
         """Re-enable an arm held by a protective stop, retrying every ENABLE_RETRY_S until

@@ -559,3 +559,42 @@ def test_a_look_that_could_not_wait_starts_the_stale_streak_the_next_look_notice
     with pytest.raises(CameraStale):
         skills.look(deadline=robot.t)
     assert [(n["what"], n["t"]) for n in skills.notices] == [("camera", 1.5)]
+
+
+class ReflexRobot(FakeRobot):
+    """FakeRobot as the lab's adapter behaves in a collision reflex until `until` [s]: every
+    motion raises ArmStopped (it held the arm and called enable_robot())."""
+
+    def __init__(self, world, until: float, **kw):
+        super().__init__(world, **kw)
+        self.until = until
+        self.tries = 0
+
+    def execute(self, trajectory, deadline=None, stop_on_contact=False):
+        from states.robot import ArmStopped
+
+        if self.t < self.until:
+            self.tries += 1
+            self.t += 0.05
+            raise ArmStopped("the arm stopped following the stream")
+        return super().execute(trajectory, deadline, stop_on_contact)
+
+
+def test_waiting_for_a_stopped_arm_paces_its_tries_until_it_moves():
+    from states.robot import ArmStopped
+
+    world = FakeWorld({})
+    skills, _, _ = make_skills(world, q0=panda.Q_NEUTRAL)
+    robot = ReflexRobot(world, 2.0, q0=panda.Q_NEUTRAL)
+    skills.robot = robot
+    with pytest.raises(ArmStopped):
+        skills.move_joints(np.array(panda.Q_NEUTRAL) + 0.1, deadline=10.0)
+    assert skills.arm_stopped
+    assert skills.wait_for_arm(deadline=10.0)
+    assert robot.t >= 2.0 and robot.tries <= 6  # a try every half second, not a burst
+    assert not skills.arm_stopped
+    assert [(n["what"], n["recovered"]) for n in skills.notices] == [("arm", False),
+                                                                      ("arm", True)]
+    robot.until = 100.0
+    skills.arm_stopped = True
+    assert not skills.wait_for_arm(deadline=robot.t + 1.0)  # gives up at the deadline

@@ -29,6 +29,8 @@ def recover(c: Context) -> str:
     bb, st, sk = c.bb, c.strategy, c.skills
     bb.recoveries += 1
     c.leave_level = False  # Recover backs up and goes to the safe pose its own way
+    if sk.arm_stopped and not sk.wait_for_arm(c.deadline):  # a stop that outlasts Recover
+        _fail(c, "the arm did not move again after its stop")
     holding = sk.holding()
     if not holding:
         bb.holding = None

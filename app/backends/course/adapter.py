@@ -42,7 +42,8 @@ from motion import kinematics, panda
 from motion.trajectory import Trajectory
 from settings.model import ArenaSettings
 
-from states.robot import BackendError, CameraFrame, ExecResult, GripperState, JointState
+from states.robot import (ArmStopped, BackendError, CameraFrame, ExecResult, GripperState,
+                          JointState)
 
 STREAM_POSE_STEP = 0.25  # [rad] the course's threshold: norm over 7 joints of q_cmd - q
 STREAM_VELOCITY_STEP = 2.0  # [rad/s] the course's threshold: norm over 7 joints of dq_cmd - dq
@@ -105,7 +106,7 @@ GRIPPER_STEADY_TOL = 1e-4  # [m] width change that counts as still
 DEFAULT_GRASP_WIDTH = ArenaSettings.model_fields["block_size"].default  # [m] settings.arena
 
 
-class ReflexError(BackendError):
+class ReflexError(ArmStopped):
     """The arm stopped following the stream (a collision reflex, a refusal or a block): it was
     held and the course's enable_robot() called, which clears a reflex (after one the real arm
     ignores every command until then). A BackendError: the state machine's Recover runs."""
