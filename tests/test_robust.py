@@ -23,6 +23,15 @@ from test_machine import STATIC_XY, TURNTABLE_XY, on_tower, ring_block, triggers
 from test_skills import TURNTABLE_SPEED, FakePerception, FakeRobot, FakeWorld, block_pose
 
 
+def _skills(**kw) -> SimpleNamespace:
+    """A skills double: what the test gives, plus the notices every action may add to."""
+    kw.setdefault("notices", [])
+    kw.setdefault("arm_stopped", False)
+    kw.setdefault("note", lambda what, detail, recovered=False: kw["notices"].append(
+        {"what": what, "detail": detail, "recovered": recovered}))
+    return SimpleNamespace(**kw)
+
+
 class SlippingRobot(FakeRobot):
     """Test double: the first block caught slips out at the start of the move after the close
     (the retract) and falls back where it was; later grasps hold."""
@@ -472,7 +481,7 @@ def test_over_the_tower_is_within_a_block_of_its_column_in_both_axes(dx, dy, ove
 
     q = np.asarray(panda.Q_NEUTRAL, dtype=float)
     T = kinematics.forward(q)
-    c = SimpleNamespace(skills=SimpleNamespace(q=lambda: q), settings=Settings())
+    c = SimpleNamespace(skills=_skills(q=lambda: q), settings=Settings())
     place = SimpleNamespace(tower_xy=(T[0, 3] + dx, T[1, 3] + dy))
     assert _over_tower(c, place) is over
 
@@ -563,7 +572,7 @@ def test_an_unplannable_intercept_is_recorded_and_the_block_watched_on(monkeypat
 
 def _speed_context(omega: float, sigma: float):
     perception = SimpleNamespace(turntable_speed=lambda: (omega, sigma))
-    return SimpleNamespace(skills=SimpleNamespace(perception=perception), settings=Settings())
+    return SimpleNamespace(skills=_skills(perception=perception), settings=Settings())
 
 
 def test_a_stall_is_a_speed_surely_below_its_share_of_the_configured_one():
@@ -607,7 +616,7 @@ def _intercept_context(t_arrive: float, above_reachable: bool = True, sigma: flo
     g = SimpleNamespace(name="cube10_dynamic", t_arrive=t_arrive, T_pregrasp=np.eye(4),
                         T_grasp=np.eye(4))
     perception = SimpleNamespace(predict=lambda name, t: (np.eye(4), sigma))
-    skills = SimpleNamespace(time=lambda: 10.0, q=lambda: q_now, ik=ik, perception=perception,
+    skills = _skills(time=lambda: 10.0, q=lambda: q_now, ik=ik, perception=perception,
                              joint_duration=joint_duration, line_duration=line_duration)
     strategy = SimpleNamespace(intercept=lambda bb, names, predict, t, q, ik_: (g, q_pre))
     c = SimpleNamespace(skills=skills, strategy=strategy, bb=SimpleNamespace())
@@ -668,7 +677,7 @@ def _recover_context(t: float, holding: bool, kind: str = "static", open_fails: 
         if open_fails:
             raise RuntimeError("gripper fault")
 
-    skills = SimpleNamespace(time=lambda: t, holding=lambda: holding, q=lambda: np.zeros(7),
+    skills = _skills(time=lambda: t, holding=lambda: holding, q=lambda: np.zeros(7),
                              lift=lambda h, deadline: None, open=open_,
                              move_joints=lambda q, deadline, what: None)
     bb = SimpleNamespace(recoveries=0, holding="cube4_static" if holding else None,
@@ -733,7 +742,7 @@ def _watch_context(ik_fails: bool = False, plan=True, attempts_made: int = 0):
             raise kinematics.IKError("out of reach")
         return np.zeros(7)
 
-    skills = SimpleNamespace(ik=ik, time=lambda: 50.0, open=lambda deadline: None,
+    skills = _skills(ik=ik, time=lambda: 50.0, open=lambda deadline: None,
                              move_joints=lambda q, deadline, what: moves.append((what, deadline)),
                              watch=lambda frames, interval, deadline: {})
     p = DynamicPlan(np.eye(4), np.zeros(7), 1.0, 3) if plan else None
@@ -793,7 +802,7 @@ def test_a_line_goes_to_the_first_plannable_pose_within_the_deadline():
 
     high, low = np.eye(4), np.eye(4)
     high[2, 3], low[2, 3] = 2.0, 0.5
-    c = SimpleNamespace(skills=SimpleNamespace(move_line=move_line), deadline=33.0)
+    c = SimpleNamespace(skills=_skills(move_line=move_line), deadline=33.0)
     assert _line_to_first(c, [high, low], "up") is True
     assert moves == [(0.5, 33.0, "up")]
     assert _line_to_first(c, [high], "up") is False and len(moves) == 1
@@ -808,7 +817,7 @@ def test_the_moves_to_a_turntable_pre_grasp_are_labelled_and_keep_the_deadline(a
 
     moves = []
     q_pre, q_above = np.full(7, 0.1), np.full(7, 0.2)
-    skills = SimpleNamespace(
+    skills = _skills(
         move_joints=lambda q, deadline, what: moves.append(("joints", q, deadline, what)),
         move_line=lambda T, deadline, what: moves.append(("line", T, deadline, what)))
     g = SimpleNamespace(T_pregrasp=np.eye(4))
@@ -834,7 +843,7 @@ def _watching_context(t0: float, deadline: float, match_end: float = 240.0,
         waits.append(s)
         clock[0] += s
 
-    skills = SimpleNamespace(ik=lambda T, seed: np.zeros(7), time=lambda: clock[0],
+    skills = _skills(ik=lambda T, seed: np.zeros(7), time=lambda: clock[0],
                              open=lambda deadline_: None, perception=SimpleNamespace(),
                              move_joints=lambda q, deadline_, what: None, wait=wait,
                              watch=lambda frames, interval, deadline_: watches.append(
@@ -984,7 +993,7 @@ def _pregrasp_context(shift_m: float, seen: bool = True, tracked: bool = True):
         T[:3, 3] = (0.6, 0.3 + shift_m, 0.225)
         return T
 
-    def look():
+    def look(deadline=None):
         events.append("look")
         return [detection] if seen else [SimpleNamespace(name="cube11_dynamic")]
 
@@ -992,7 +1001,7 @@ def _pregrasp_context(shift_m: float, seen: bool = True, tracked: bool = True):
         assert q is q_now and T is g.T_grasp, "the descent's line, from where the arm is"
         return 0.5
 
-    skills = SimpleNamespace(time=lambda: 59.11234, look=look, q=lambda: q_now,
+    skills = _skills(time=lambda: 59.11234, look=look, q=lambda: q_now,
                              line_duration=line_duration,
                              wait_until=lambda t, deadline: events.append(("wait", t, deadline)),
                              perception=SimpleNamespace(predict=predict,
@@ -1097,11 +1106,11 @@ def _close_look_context(distance=0.18, ik_ok=True, frames=None, leave_level=Fals
             raise TrajectoryError("line leaves reach")
         calls.append(("line", deadline, what))
 
-    skills = SimpleNamespace(
+    skills = _skills(
         ik=ik, q=lambda: np.zeros(7), time=lambda: 12.34567, move_line=move_line,
         move_joints=lambda q, deadline, what: calls.append(("joints", q, deadline, what)),
         wait=lambda s, deadline: calls.append(("wait", s)),
-        look=lambda: frames.pop(0) if frames else [],
+        look=lambda deadline=None: frames.pop(0) if frames else [],
         perception=SimpleNamespace(T_ee_camera=panda.T_EE_CAMERA))
     bb = SimpleNamespace(detections={"cube4_static": scan}, close_looks=[], grasp=g)
     cycle = Cycle(g, np.zeros(7), 0.0)
@@ -1238,8 +1247,8 @@ def _tower_context(levels: int, looks=(), retreat_fails: bool = False, again_fai
     place = PlacePlan(TOWER_XY, T_pre, T_place, T_back, np.zeros(7))
     # the cycle's grasp was another block's (Recover placed the one found in hand)
     g = GraspPlan("cube9_static", "static", np.eye(4), np.eye(4), np.eye(4), np.zeros(7))
-    skills = SimpleNamespace(time=lambda: 50.0, move_line=move_line,
-                             look=lambda: looks.pop(0) if looks else [])
+    skills = _skills(time=lambda: 50.0, move_line=move_line,
+                             look=lambda deadline=None: looks.pop(0) if looks else [])
     cycle = SimpleNamespace(grasp=g, place=place)
     c = SimpleNamespace(bb=bb, skills=skills, settings=Settings(), deadline=60.0, cycle=cycle,
                         placed=("cube4_static", "static"), leave_level=False,
@@ -1353,7 +1362,7 @@ def _release_context(width: float, holding: str | None, grasped: str = "cube10_d
     bb.holding = holding
     g = GraspPlan(grasped, "dynamic", np.eye(4), np.eye(4), np.eye(4), np.zeros(7))
     opened = []
-    skills = SimpleNamespace(time=lambda: 80.0,
+    skills = _skills(time=lambda: 80.0,
                              open=lambda deadline: opened.append(deadline)
                              or SimpleNamespace(width=width),
                              released=lambda state: state.width >= 0.075)
@@ -1397,7 +1406,7 @@ def test_the_lower_is_a_labelled_line_to_the_place_within_the_deadline():
 
     moves = []
     place = SimpleNamespace(T_place=np.eye(4) * 2)
-    c = SimpleNamespace(skills=SimpleNamespace(move_line=lambda T, d, what: moves.append(
+    c = SimpleNamespace(skills=_skills(move_line=lambda T, d, what: moves.append(
         (T, d, what))), cycle=SimpleNamespace(place=place), deadline=91.0)
     assert lower(c) == "ok" and moves == [(place.T_place, 91.0, "lower")]
 
@@ -1414,7 +1423,7 @@ def test_a_block_slipping_out_in_the_retract_fails_and_asks_for_a_new_scan(held)
     bb = Blackboard(team="blue", match_end=240.0)
     bb.holding, bb.rescan = "cube4_static", False
     g = SimpleNamespace(T_lift=np.eye(4) * 3)
-    skills = SimpleNamespace(time=lambda: 30.0, holding=lambda: held,
+    skills = _skills(time=lambda: 30.0, holding=lambda: held,
                              move_line=lambda T, d, what: moves.append((T, d, what)))
     c = SimpleNamespace(bb=bb, skills=skills, cycle=SimpleNamespace(grasp=g), deadline=40.0,
                         model=SimpleNamespace(state="Static_Retract"))
@@ -1439,7 +1448,7 @@ def test_a_close_counts_an_attempt_at_the_block_and_a_turntable_close(kind):
     bb.attempts, bb.dynamic_attempts = {name: 1, "cube5_static": 1}, 2
     closed = []
     c = SimpleNamespace(bb=bb, cycle=SimpleNamespace(grasp=SimpleNamespace(name=name, kind=kind)),
-                        skills=SimpleNamespace(close=lambda deadline: closed.append(deadline)),
+                        skills=_skills(close=lambda deadline: closed.append(deadline)),
                         deadline=33.0)
     assert close(c) == "ok" and closed == [33.0]
     assert bb.attempts == {name: 2, "cube5_static": 1}
@@ -1451,10 +1460,10 @@ def test_forgetting_a_block_needs_no_forget_in_perception():
     the block named."""
     from states.actions.grasp import _forget
 
-    _forget(SimpleNamespace(skills=SimpleNamespace(perception=SimpleNamespace())), "cube4_static")
+    _forget(SimpleNamespace(skills=_skills(perception=SimpleNamespace())), "cube4_static")
     forgotten = []
     perception = SimpleNamespace(forget=forgotten.append)
-    _forget(SimpleNamespace(skills=SimpleNamespace(perception=perception)), "cube4_static")
+    _forget(SimpleNamespace(skills=_skills(perception=perception)), "cube4_static")
     assert forgotten == ["cube4_static"]
 
 
@@ -1467,7 +1476,7 @@ def test_the_descent_is_a_labelled_line_within_the_deadline_timed_for_a_moving_b
     moves = []
     g = SimpleNamespace(name="cube4_static", kind="static", T_grasp=np.eye(4) * 2,
                         t_arrive=70.0 if moving else None)
-    skills = SimpleNamespace(
+    skills = _skills(
         move_line=lambda T, d, what: moves.append((T, d, what)),
         move_line_at=lambda T, t, d, what: moves.append((T, t, d, what)))
     asked = []
@@ -1487,7 +1496,7 @@ def test_the_approach_asks_for_the_block_now_and_comes_down_from_the_close_look(
     asked, moves = [], []
     g = SimpleNamespace(name="cube4_static", kind="static", T_pregrasp=np.eye(4) * 2)
     perception = SimpleNamespace(blocks=lambda t: asked.append(t) or {"cube4_static": None})
-    skills = SimpleNamespace(time=lambda: 21.5, perception=perception,
+    skills = _skills(time=lambda: 21.5, perception=perception,
                              open=lambda deadline: None,
                              move_line=lambda T, d, what: moves.append((T, d, what)))
     c = SimpleNamespace(bb=SimpleNamespace(), cycle=SimpleNamespace(grasp=g), skills=skills,
@@ -1506,7 +1515,7 @@ def _verify_context(width: float, held: bool, attempts: dict, max_attempts: int 
     state = SimpleNamespace(width=width)
     g = SimpleNamespace(name="cube4_static", kind="static", T_pregrasp=np.eye(4) * 2,
                         T_lift=np.eye(4) * 3)
-    skills = SimpleNamespace(
+    skills = _skills(
         time=lambda: 22.0, robot=SimpleNamespace(gripper_state=lambda: state),
         holding=lambda s: states.append(s) or held, open=lambda deadline: None,
         tol=SimpleNamespace(grasp_width_min=0.04447, grasp_width_max=0.07048),
@@ -1558,7 +1567,7 @@ def test_an_approach_without_a_close_look_is_a_joint_move_after_leaving_the_towe
     g = SimpleNamespace(name="cube10_dynamic", kind="dynamic", T_pregrasp=np.eye(4))
     g.T_pregrasp[:3, 3] = (0.4, 0.3, 0.35)
     q_seed, q_pre = np.full(7, 0.1), np.full(7, 0.2)
-    skills = SimpleNamespace(
+    skills = _skills(
         time=lambda: 21.5, open=lambda deadline: None, q=lambda: np.zeros(7),
         ik=lambda T, seed: q_pre if T is g.T_pregrasp and seed is q_seed else pytest.fail(),
         move_line=lambda T, d, what: moves.append(("line", T[:3, 3].round(3).tolist(), d,
@@ -1611,7 +1620,7 @@ def _scan_context(stop="", dynamic_first=False, go_dynamic=False, targets=(), ik
         cycle_margin=1.0, cycle_margin_s=2.0,
         place=lambda bb_, kind: calls.append(("place", kind))
         or PlacePlan((0.5, 0.1), pose * 5, pose * 6, pose * 7, np.zeros(7)))
-    skills = SimpleNamespace(
+    skills = _skills(
         time=lambda: 30.0, q=lambda: np.zeros(7), ik=ik, joint_duration=lambda a, b: 1.0,
         gripper_duration=lambda: 0.5,
         scan=lambda poses, frames, deadline: calls.append(("scan", len(poses), frames,
@@ -1738,7 +1747,7 @@ def test_the_transit_is_a_labelled_joint_move_to_the_pre_place_within_the_deadli
     place = PlacePlan((0.5, 0.1), np.eye(4) * 5, np.eye(4) * 6, np.eye(4) * 7, np.full(7, 0.1))
     q_pre = np.full(7, 0.2)
     g = SimpleNamespace(name="cube4_static", kind="static")
-    skills = SimpleNamespace(
+    skills = _skills(
         ik=lambda T, seed: q_pre if T is place.T_preplace and seed is place.q_seed
         else pytest.fail(), move_joints=lambda q, d, what: moves.append((q, d, what)))
     c = SimpleNamespace(bb=SimpleNamespace(), skills=skills, deadline=66.0,

@@ -234,15 +234,15 @@ class TowerStrategy(SeedStrategy):
                                                    and settings.opponent.plays)
         self._dynamic_done = False
 
-    PARAMS: dict = TOWER_PARAMS  # this strategy's parameter defaults
-    SEED_PARAMS: dict = DYNAMIC_PARAMS  # the seed's, under them
+    TOWER_DEFAULTS: dict = TOWER_PARAMS  # this strategy's parameter defaults
+    SEED_DEFAULTS: dict = DYNAMIC_PARAMS  # the seed's, under them
 
     def _tparam(self, key: str):
-        return self.settings.strategy.params.get(key, self.PARAMS[key])
+        return self.settings.strategy.params.get(key, self.TOWER_DEFAULTS[key])
 
     def _param(self, key: str) -> float:
         """A dynamic-phase parameter: the settings', else this strategy's, else the seed's."""
-        default = self.PARAMS.get(key, self.SEED_PARAMS.get(key))
+        default = self.TOWER_DEFAULTS.get(key, self.SEED_DEFAULTS.get(key))
         return float(self.settings.strategy.params.get(key, default))
 
     # -- lean and depth --------------------------------------------------------------------
@@ -599,5 +599,6 @@ class TowerClassicStrategy(TowerStrategy):
     """`tower` with the parameter defaults of 5e58a81, frozen (the reference of issue 30)."""
 
     name = "tower-classic"
-    PARAMS = CLASSIC_PARAMS
-    SEED_PARAMS = CLASSIC_SEED_PARAMS
+    PARAMS = {**CLASSIC_SEED_PARAMS, **CLASSIC_PARAMS}  # the tunables (app.commands.tune)
+    TOWER_DEFAULTS = CLASSIC_PARAMS
+    SEED_DEFAULTS = CLASSIC_SEED_PARAMS
