@@ -285,7 +285,10 @@ class Skills:
             now = self.time()
             if self._stale_since is None:  # kept across looks: a look that could not wait
                 self._stale_since = asked  # starts it, the next one notices
-            if not self._camera_bad and now - self._stale_since >= CAMERA_NOTICE_S:
+            # no frame at all within the camera's timeout is a fault at once; an old one only
+            # once no new one came for CAMERA_NOTICE_S
+            if not self._camera_bad and (frame is None
+                                         or now - self._stale_since >= CAMERA_NOTICE_S):
                 self.note("camera", why)  # a camera at 30 fps gives a new frame in 33 ms
                 self._camera_bad = True
             if now + CAMERA_RETRY_S > give_up:
