@@ -317,12 +317,13 @@ def test_a_franka_sim_match_whose_bridge_dies_ends_with_one_error_and_a_report(m
         "team": "blue", "backend": "franka-sim", "duration": 60.0})
     killer = threading.Timer(4.0, lambda: children[0].proc.kill())
     killer.start()
-    t = time.monotonic()
     try:
         report = play(settings)
     finally:
         killer.cancel()
-    assert time.monotonic() - t < 30.0
+    # ended where the bridge died, in match time (a Recover loop would play on to the end; the
+    # wall time is not asserted: it measures the machine, and the test's timeout bounds a hang)
+    assert report["elapsed_s"] < settings.match.duration_s / 2
     assert "BridgeLost" in report["error"] and "went away" in report["error"]
     assert report["score"] is None and report["stop_reason"].startswith("backend lost")
     assert report["failures"][-1]["reason"] == report["error"]

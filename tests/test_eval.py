@@ -159,3 +159,128 @@ def test_the_head_to_head_summary_counts_each_result_and_sums_the_opponent_s_vio
     assert (summary["wins"], summary["draws"], summary["losses"]) == (2, 1, 1)
     assert summary["opponent_mean"] == pytest.approx(4000.0)
     assert summary["opponent_violations"] == 7
+
+
+SHORT_MATCH_S = 0.5  # [s] backend time: the controller barely starts
+
+
+def _short(**opponent) -> Settings:
+    s = Settings(seed=0)
+    s.match.duration_s = SHORT_MATCH_S
+    s.sim.charge_compute = False
+    for k, v in opponent.items():
+        setattr(s.opponent, k, v)
+    return s
+
+
+@pytest.mark.timeout(60)
+def test_the_eval_counts_the_contacts_its_real_matches_made(monkeypatch):
+    """Two real short matches, each with a block the test rests against our robot's base (one
+    lasting contact): each row's safety says 1, the summary 2; head to head with a block
+    against each base, the opponent's 2 as well, and two draws at 0 - 0."""
+    from sim_set_up import touching_bases
+
+    monkeypatch.setattr("sys.stderr", io.StringIO())  # the progress lines
+    touching_bases(monkeypatch, {"blue": "cube3_static"})
+    result = evaluation.run(_short(), range(2), workers=1)
+    assert [r["safety"]["counts"]["contact"] for r in result["runs"]] == [1, 1], result["runs"]
+    assert [r["safety"]["violations"] for r in result["runs"]] == [1, 1], result["runs"]
+    assert result["summary"]["violations"] == 2 and result["summary"]["crashes"] == 0
+    touching_bases(monkeypatch, {"blue": "cube3_static", "red": "cube7_static"})
+    duel = evaluation.run(_short(strategy="seed"), range(2), workers=1)
+    summary = duel["summary"]
+    assert [r["opponent"]["safety"]["violations"] for r in duel["runs"]] == [1, 1], duel["runs"]
+    assert (summary["violations"], summary["opponent_violations"]) == (2, 2), summary
+    assert (summary["wins"], summary["draws"], summary["losses"]) == (0, 2, 0), summary
+
+
+def test_a_row_is_the_report_s_figures_and_its_diagnosis_exactly():
+    """summarize keeps each summary key, the realism profile, perception, the opponent's five
+    figures and the result, the diagnosis, and no error."""
+    opponent = {"team": "red", "strategy": "seed", "score": 4000,
+                "stacked": {"static": 4, "dynamic": 0}, "safety": {"violations": 1},
+                "charged_s": 3.0}
+    report = {"seed": 7, "team": "blue", "strategy": "tower", "score": 5000,
+              "stacked": {"static": 4, "dynamic": 1}, "elapsed_s": 240.0, "wall_s": 90.0,
+              "safety": {"violations": 2, "events": []}, "realism": {"profile": "hardware"},
+              "perception": {"position_error_mm": {"median": 1.0}}, "opponent": opponent,
+              "result": "win", "stop_reason": "time is up", "extra": "not kept"}
+    assert evaluation.summarize(report) == {
+        "seed": 7, "team": "blue", "strategy": "tower", "score": 5000,
+        "stacked": {"static": 4, "dynamic": 1}, "elapsed_s": 240.0, "wall_s": 90.0,
+        "safety": {"violations": 2, "events": []}, "profile": "hardware",
+        "perception": {"position_error_mm": {"median": 1.0}},
+        "opponent": {k: opponent[k] for k in ("team", "strategy", "score", "stacked", "safety")},
+        "result": "win", "stop_reason": "time is up", "failures": 0, "failure_reasons": [],
+        "last_block_s": None, "recoveries": 0, "calibration_error": None, "safety_states": [],
+        "error": None}
+    plain = evaluation.summarize({"score": 0})
+    assert plain["profile"] == "nominal" and plain["perception"] is None
+    assert "opponent" not in plain and "result" not in plain and "faults" not in plain
+    faults = [{"kind": "nudge", "t": 30.0}]
+    assert evaluation.summarize({"score": 0, "faults": faults})["faults"] == faults
+    assert evaluation.summarize({"score": 0, "realism": None})["profile"] == "nominal"
+
+
+def test_a_row_keeps_the_first_failures_and_safety_states_and_the_last_release():
+    """Seven failures and seven safety events: the count of all, the first FAILURES_KEPT
+    reasons and states; the last released block is the latest Release left with ok, from
+    either phase, not a Release left otherwise nor another state left with ok."""
+    n = evaluation.FAILURES_KEPT + 2
+    transitions = [{"t": 10.0, "source": "Static_Place_Release", "dest": "Static_Place_Retreat",
+                    "trigger": "ok"},
+                   {"t": 20.0, "source": "Static_Place_Releasing", "dest": "Static_Scan",
+                    "trigger": "ok"},
+                   {"t": 30.0, "source": "Dynamic_Place_Release", "dest": "Recover",
+                    "trigger": "fail"},
+                   {"t": 40.0, "dest": "Static_Scan", "trigger": "ok"}]
+    report = {"score": 1, "transitions": transitions,
+              "failures": [{"reason": f"r{i}"} for i in range(n)],
+              "safety": {"events": [{"t": 5.0 * i, "kind": "contact"} for i in range(n)]}}
+    row = evaluation.summarize(report)
+    assert row["failures"] == n
+    assert row["failure_reasons"] == [f"r{i}" for i in range(evaluation.FAILURES_KEPT)]
+    assert row["last_block_s"] == 10.0
+    assert row["recoveries"] == 1  # the transitions into Recover
+    assert [e["state"] for e in row["safety_states"]] == [
+        None, None, "Static_Place_Retreat", "Static_Place_Retreat", "Static_Scan"]
+    assert [e["t"] for e in row["safety_states"]] == [0.0, 5.0, 10.0, 15.0, 20.0]
+    assert evaluation.summarize({"score": 1, "safety": {"events": [{"kind": "floor"}]},
+                                 "transitions": transitions})["safety_states"] == [
+        {"kind": "floor", "state": None}]  # no time: no state
+
+
+def test_the_spread_is_the_median_the_95th_percentile_by_rank_and_the_max():
+    """Of 1..40 (in any order): median 20.5, p95 the 38th value, max 40; of one value, that
+    value thrice; of none, None."""
+    values = list(range(40, 0, -1))
+    assert evaluation._spread(values) == {"median": 20.5, "p95": 38, "max": 40}
+    assert evaluation._spread(list(range(1, 21))) == {"median": 10.5, "p95": 19, "max": 20}
+    assert evaluation._spread([3.0]) == {"median": 3.0, "p95": 3.0, "max": 3.0}
+    assert evaluation._spread([]) is None
+
+
+def test_timing_and_calibration_skip_the_rows_without_them():
+    """The mean time to the last block over the rows that have one; the calibration spread
+    over the rows with an error (a row without, or with None, is left out)."""
+    rows = [{"last_block_s": 100.0, "calibration_error": {"translation_mm": 1.0,
+                                                          "rotation_deg": 0.2}},
+            {"last_block_s": None, "calibration_error": None},
+            {"last_block_s": 50.0},
+            {"calibration_error": {"translation_mm": 5.0, "rotation_deg": 0.4}}]
+    out = evaluation._timing_and_calibration(rows)
+    assert out == {"last_block_s_mean": 75.0,
+                   "calibration_mm": {"median": 3.0, "p95": 5.0, "max": 5.0},
+                   "calibration_deg": {"median": pytest.approx(0.3), "p95": 0.4, "max": 0.4}}
+    assert evaluation._timing_and_calibration([{}]) == {"last_block_s_mean": None}
+
+
+def test_a_missing_count_in_a_row_or_an_opponent_s_safety_counts_as_none():
+    """A row whose stacked has no static count is not all-static (the other one is); an
+    opponent's safety without a violations entry adds none."""
+    rows = [_row(5000, 1, opponent=(4000, 0), result="win"),
+            _row(1000, 0, opponent=(3000, 2), result="loss")]
+    rows[0]["stacked"] = {"dynamic": 3}
+    rows[1]["opponent"]["safety"] = {"monitor": "unavailable"}
+    summary = evaluation.aggregate(rows)
+    assert summary["all_static"] == 1 and summary["opponent_violations"] == 0, summary

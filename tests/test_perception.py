@@ -520,3 +520,247 @@ def test_a_turntable_block_seen_again_after_a_turn_gets_a_fresh_track():
     d = P.blocks()["cube9_dynamic"]
     assert d.frames == 2
     assert _errors(d.T_base_block, T_new)[0] < REST_POS_TOL
+
+
+# --- the turntable tracker's fit, exactly: noise-free samples ---------------------------------
+
+TT_CENTRE = (0.0, -0.99)  # [m] robot-local turntable centre (blue)
+TT_OMEGA = 0.0523  # [rad/s]
+TT_ATOL = 1e-9  # [rad, m] exact algebra on noise-free samples
+
+
+def _ring_pose(angle: float, r: float, centre=TT_CENTRE) -> np.ndarray:
+    """A block on the ring at `angle` about the centre, turned with it (yaw = angle)."""
+    T = np.eye(4)
+    T[:3, :3] = rot_z(angle)
+    T[:3, 3] = (centre[0] + r * math.cos(angle), centre[1] + r * math.sin(angle), 0.225)
+    return T
+
+
+def _track(tr, name, phase, r, times, omega=TT_OMEGA):
+    for t in times:
+        tr.add(name, float(t), _ring_pose(phase + omega * t, r))
+
+
+def test_turntable_window_must_be_positive():
+    for bad in (0.0, -1.0):
+        with pytest.raises(ValueError, match="window_s must be > 0"):
+            TurntableTracker(TT_CENTRE, window_s=bad)
+    assert TurntableTracker(TT_CENTRE, window_s=1e-3).window_s == 1e-3
+
+
+def test_turntable_fit_reads_omega_phases_radii_and_turns_the_last_pose():
+    """Two blocks on exact circles: omega, each phase (at time 0, wrapped), angle, radius and
+    the predicted pose are the true ones; the prediction turns the block's orientation too."""
+    tr = TurntableTracker(TT_CENTRE, omega_prior=0.0)
+    times = np.arange(10.0, 13.0, 0.1)
+    _track(tr, "a", 0.3, 0.24, times)
+    _track(tr, "b", 1.0, 0.18, times)
+    assert tr.fitted and tr.names == ["a", "b"]
+    assert tr.omega == pytest.approx(TT_OMEGA, abs=TT_ATOL)
+    assert tr.phase("a") == pytest.approx(0.3, abs=1e-7)
+    assert tr.phase("b") == pytest.approx(1.0, abs=1e-7)
+    assert tr.angle("b", 20.0) == pytest.approx(1.0 + TT_OMEGA * 20.0, abs=1e-7)
+    assert tr.radius("a") == pytest.approx(0.24, abs=TT_ATOL)
+    assert tr.radius("b") == pytest.approx(0.18, abs=TT_ATOL)
+    T, sigma = tr.predict("a", 20.0)
+    np.testing.assert_allclose(T, _ring_pose(0.3 + TT_OMEGA * 20.0, 0.24), atol=1e-7,
+                               err_msg="predicted pose of a")
+    assert sigma > 0
+
+
+def test_turntable_phase_is_wrapped_to_minus_pi_pi():
+    """A block whose angle at time 0 is past pi reads its phase wrapped."""
+    tr = TurntableTracker(TT_CENTRE, omega_prior=TT_OMEGA)
+    _track(tr, "a", 3.0, 0.24, np.arange(0.0, 3.0, 0.1))
+    tr2 = TurntableTracker(TT_CENTRE, omega_prior=TT_OMEGA)
+    _track(tr2, "a", 3.0 + 2 * math.pi, 0.24, np.arange(0.0, 3.0, 0.1))
+    assert tr2.phase("a") == pytest.approx(3.0, abs=1e-7)
+    tr3 = TurntableTracker(TT_CENTRE, omega_prior=-TT_OMEGA)
+    _track(tr3, "a", 3.2, 0.24, np.arange(0.0, 3.0, 0.1), omega=-TT_OMEGA)
+    assert tr3.phase("a") == pytest.approx(3.2 - 2 * math.pi, abs=1e-7)
+    assert tr.phase("a") == pytest.approx(3.0, abs=1e-7)
+
+
+def test_turntable_omega_sigma_and_the_prediction_sigma_follow_the_fit_s_covariance():
+    """Noise-free samples of one block: the fit's residual is floored at ANGLE_NOISE_FLOOR,
+    so omega's 1-sigma is floor / (r sqrt(sum (t - t_mean)^2)) and a prediction's is
+    sqrt(RADIUS_NOISE_FLOOR^2 + r^2 var) with var = floor^2 (dt^2 / (r^2 S) + 1 / (r^2 n))."""
+    from app.perception import turntable
+
+    r = 0.24
+    times = np.arange(0.0, 3.0, 0.1)
+    tr = TurntableTracker(TT_CENTRE, omega_prior=0.0)
+    _track(tr, "a", 0.5, r, times)
+    S = float(np.sum((times - times.mean()) ** 2))
+    floor = turntable.ANGLE_NOISE_FLOOR
+    assert tr.omega_sigma == pytest.approx(floor / (r * math.sqrt(S)), rel=1e-6)
+    dt = 5.0 - times.mean()
+    var = floor**2 * (dt**2 / (r**2 * S) + 1.0 / (r**2 * len(times)))
+    _, sigma = tr.predict("a", 5.0)
+    assert sigma == pytest.approx(math.sqrt(turntable.RADIUS_NOISE_FLOOR**2 + r * r * var),
+                                  rel=1e-6)
+
+
+def test_turntable_before_a_fit_uses_the_prior_and_its_tenth_as_uncertainty():
+    """Samples spanning less than MIN_SPAN_S: no fit, omega is the prior, omega_sigma inf; a
+    prediction turns the last sample on at the prior, its variance (floor / r)^2 + dt^2
+    (prior / 10)^2; once the samples span MIN_SPAN_S there is a fit."""
+    from app.perception import turntable
+
+    tr = TurntableTracker(TT_CENTRE, omega_prior=0.05)
+    assert not tr.fitted and tr.omega == 0.05 and tr.omega_sigma == math.inf
+    r = 0.2
+    span = turntable.MIN_SPAN_S
+    _track(tr, "a", 1.0, r, [1.0, 1.0 + 0.9 * span], omega=0.05)
+    assert not tr.fitted and tr.omega == 0.05 and tr.omega_sigma == math.inf
+    t_last = 1.0 + 0.9 * span
+    dt = 3.0 - t_last
+    assert tr.angle("a", 3.0) == pytest.approx(1.0 + 0.05 * t_last + 0.05 * dt, abs=1e-9)
+    var = (turntable.ANGLE_NOISE_FLOOR / r) ** 2 + dt * dt * (0.1 * 0.05) ** 2
+    T, sigma = tr.predict("a", 3.0)
+    assert sigma == pytest.approx(math.sqrt(turntable.RADIUS_NOISE_FLOOR**2 + r * r * var),
+                                  rel=1e-9)
+    np.testing.assert_allclose(T, _ring_pose(1.0 + 0.05 * 3.0, r), atol=1e-9)
+    tr.add("a", 1.0 + span, _ring_pose(1.0 + 0.05 * (1.0 + span), r))
+    assert tr.fitted
+
+
+def test_turntable_block_outside_the_fit_is_turned_on_at_the_fitted_omega():
+    """A block seen once, after the others' fit: turned on from its one sample at the fitted
+    omega, its variance growing with the fit's omega variance."""
+    from app.perception import turntable
+
+    tr = TurntableTracker(TT_CENTRE, omega_prior=0.0, window_s=2.0)
+    _track(tr, "a", 0.5, 0.24, np.arange(0.0, 3.0, 0.1))
+    tr.add("late", 1.0, _ring_pose(2.0 + TT_OMEGA * 1.0, 0.2))  # older than the window
+    assert tr.omega == pytest.approx(TT_OMEGA, abs=TT_ATOL)
+    assert tr.angle("late", 6.0) == pytest.approx(2.0 + TT_OMEGA * 6.0, abs=1e-9)
+    var_om = tr.omega_sigma**2
+    var = (turntable.ANGLE_NOISE_FLOOR / 0.2) ** 2 + 25.0 * var_om
+    _, sigma = tr.predict("late", 6.0)
+    assert sigma == pytest.approx(math.sqrt(turntable.RADIUS_NOISE_FLOOR**2 + 0.04 * var),
+                                  rel=1e-6)
+
+
+def test_turntable_window_drops_samples_older_than_it_before_the_newest():
+    """A first stretch at another speed, older than the window before the newest sample, does
+    not enter the fit; a window long enough to hold it does."""
+    times_old, times_new = np.arange(0.0, 3.0, 0.1), np.arange(20.0, 23.0, 0.1)
+    fits = {}
+    for window in (12.0, 30.0):
+        tr = TurntableTracker(TT_CENTRE, omega_prior=0.0, window_s=window)
+        _track(tr, "a", 0.1, 0.24, times_old, omega=0.02)
+        _track(tr, "b", 1.5 - 20.0 * TT_OMEGA, 0.24, times_new)
+        fits[window] = tr.omega
+    assert fits[12.0] == pytest.approx(TT_OMEGA, abs=TT_ATOL)
+    assert abs(fits[30.0] - TT_OMEGA) > 1e-4
+    tr = TurntableTracker(TT_CENTRE, omega_prior=0.0, window_s=3.0)
+    _track(tr, "a", 0.1, 0.24, [0.0])
+    _track(tr, "a", 0.1, 0.24, np.arange(3.0, 6.0, 0.1), omega=TT_OMEGA)
+    # the sample at 0 is 5.9 s before the newest: out; the fit is the later ones' exactly
+    assert tr.omega == pytest.approx(TT_OMEGA, abs=TT_ATOL)
+    tr = TurntableTracker(TT_CENTRE, omega_prior=0.0, window_s=2.9)
+    _track(tr, "a", 0.0, 0.24, [0.0], omega=TT_OMEGA)
+    _track(tr, "a", 0.0, 0.24, [2.9])  # exactly window_s before the newest: in
+    assert tr.fitted
+
+
+def test_turntable_drops_one_outlier_and_keeps_at_least_three_samples():
+    """One sample 0.2 rad off among 30 exact ones: dropped (beyond OUTLIER_SIGMAS), the fit
+    exact again; with only three samples in all nothing is dropped."""
+    tr = TurntableTracker(TT_CENTRE, omega_prior=0.0)
+    times = np.arange(0.0, 3.0, 0.1)
+    for k, t in enumerate(times):
+        off = 0.2 if k == 15 else 0.0
+        tr.add("a", float(t), _ring_pose(0.4 + TT_OMEGA * t + off, 0.24))
+    assert tr.omega == pytest.approx(TT_OMEGA, abs=1e-7)
+    assert tr.phase("a") == pytest.approx(0.4, abs=1e-7)
+    small = TurntableTracker(TT_CENTRE, omega_prior=0.0)
+    for t, off in ((0.0, 0.0), (0.3, 0.0), (0.6, 0.2)):
+        small.add("a", t, _ring_pose(0.4 + TT_OMEGA * t + off, 0.24))
+    # least squares of the three: slope of (0, 0), (0.3, 0.3 w), (0.6, 0.6 w + 0.2)
+    t3 = np.array([0.0, 0.3, 0.6])
+    a3 = 0.4 + TT_OMEGA * t3 + np.array([0.0, 0.0, 0.2])
+    slope = float(np.polyfit(t3, a3, 1)[0])
+    assert small.omega == pytest.approx(slope, abs=1e-9)
+
+
+def test_turntable_keeps_the_last_max_samples_per_block_and_forgets_a_block():
+    """MAX_SAMPLES per block: the oldest go (the radius is the kept samples' mean); forget()
+    drops a block and its samples, and asking about it then names the known ones."""
+    from app.perception import turntable
+
+    tr = TurntableTracker(TT_CENTRE, omega_prior=TT_OMEGA)
+    n_old = 50
+    times = np.arange(turntable.MAX_SAMPLES + n_old) * 0.01
+    for k, t in enumerate(times):
+        tr.add("a", float(t), _ring_pose(0.2 + TT_OMEGA * t, 0.30 if k < n_old else 0.20))
+    assert tr.radius("a") == pytest.approx(0.20, abs=TT_ATOL)
+    _track(tr, "b", 1.0, 0.2, times[-3:])
+    tr.forget("a")
+    assert tr.names == ["b"]
+    with pytest.raises(TurntableError, match=r"'a'.*\['b'\]"):
+        tr.radius("a")
+    with pytest.raises(TurntableError, match=r"'a'.*\['b'\]"):
+        tr.angle("a", 1.0)
+    tr.forget("never seen")  # nothing to forget: no error
+    assert tr.names == ["b"]
+
+
+def test_turntable_refits_after_every_new_sample_and_forget():
+    """The fit follows the samples: one more block or one forgotten changes the answer at
+    once (no stale fit)."""
+    tr = TurntableTracker(TT_CENTRE, omega_prior=0.0)
+    _track(tr, "a", 0.1, 0.24, np.arange(0.0, 3.0, 0.1), omega=0.02)
+    assert tr.omega == pytest.approx(0.02, abs=TT_ATOL)
+    _track(tr, "b", 0.5, 0.24, np.arange(0.0, 3.0, 0.1), omega=0.06)
+    assert tr.omega == pytest.approx(0.04, abs=1e-6)  # equal weights: the mean slope
+    tr.forget("a")
+    assert tr.omega == pytest.approx(0.06, abs=TT_ATOL)
+
+
+def test_turntable_unwraps_with_the_fitted_omega_across_a_long_gap():
+    """A block seen again after a gap of most of a turn: its angle unwrapped by the fitted
+    omega (not the prior), so the fit holds."""
+    w = 0.5  # [rad/s] fast, so a 10 s gap is most of a turn (5 rad)
+    tr = TurntableTracker(TT_CENTRE, omega_prior=0.0, window_s=60.0)
+    _track(tr, "a", 0.0, 0.24, np.arange(0.0, 3.0, 0.1), omega=w)
+    assert tr.omega == pytest.approx(w, abs=TT_ATOL)
+    _track(tr, "a", 0.0, 0.24, np.arange(13.0, 14.0, 0.1), omega=w)
+    assert tr.omega == pytest.approx(w, abs=1e-7)
+    assert tr.angle("a", 14.0) == pytest.approx(w * 14.0, abs=1e-6)
+
+
+def test_turntable_weights_each_block_by_its_radius():
+    """Two blocks at different speeds: the fit's omega is their slopes' mean weighted by the
+    squared radius (angle noise ~ position noise / r)."""
+    times = np.arange(0.0, 3.0, 0.1)
+    tr = TurntableTracker(TT_CENTRE, omega_prior=0.0)
+    _track(tr, "a", 0.1, 0.30, times, omega=0.02)
+    _track(tr, "b", 0.5, 0.10, times, omega=0.06)
+    assert tr.omega == pytest.approx((0.09 * 0.02 + 0.01 * 0.06) / 0.10, abs=1e-6)
+
+
+def test_turntable_recent_omega_sees_a_stall_the_full_window_lags_behind():
+    """A block turning for 10 s, then stopped for 3: the last 2 s alone give 0 rad/s (its
+    1-sigma floor / (r sqrt(S)) of those samples), the full window still most of the speed;
+    no samples, or a recent span under MIN_SPAN_S, give None."""
+    from app.perception import turntable
+
+    tr = TurntableTracker(TT_CENTRE, omega_prior=TT_OMEGA)
+    assert tr.recent_omega(2.0) is None
+    r = 0.24
+    _track(tr, "a", 0.2, r, np.arange(0.0, 10.0, 0.1))
+    stopped = 0.2 + TT_OMEGA * 9.9
+    late = np.arange(10.0, 13.0, 0.1)
+    for t in late:
+        tr.add("a", float(t), _ring_pose(stopped, r))
+    omega, sigma = tr.recent_omega(2.0)
+    assert omega == pytest.approx(0.0, abs=TT_ATOL)
+    recent = late[late >= late[-1] - 2.0]
+    S = float(np.sum((recent - recent.mean()) ** 2))
+    assert sigma == pytest.approx(turntable.ANGLE_NOISE_FLOOR / (r * math.sqrt(S)), rel=1e-6)
+    assert tr.omega > 0.5 * TT_OMEGA  # the 12 s fit lags
+    assert tr.recent_omega(0.9 * turntable.MIN_SPAN_S) is None
+    assert tr.recent_omega(turntable.MIN_SPAN_S + 0.15) is not None  # 0.6 s of samples

@@ -523,6 +523,11 @@ def test_a_gripper_command_is_done_when_the_fingers_are_still_or_both_grip_at_th
     assert not fingers_done([st(fast, at), st(-fast, under)], 20.0)
     assert not fingers_done([st(fast, -20.0), st(fast, -0.5)], 20.0)
     assert not fingers_done([st(fast, 0.0), st(fast, 0.0)], 0.0)
+    # the bounds themselves: fingers at the settle speed are still, a grip at the fraction is
+    edge = GRIPPER_SETTLE_SPEED
+    assert fingers_done([st(edge, 0.0), st(-edge, 0.0)], 20.0)
+    assert not fingers_done([st(edge, 0.0), st(-edge * (1 + 1e-9), 0.0)], 20.0)
+    assert not fingers_done([st(-fast, 0.0), st(edge, 0.0)], 20.0)
 
 
 TURNTABLE_CLOSE_S = 0.36  # [s] travel from open to the block at gripper speed, plus settling

@@ -188,3 +188,36 @@ def test_each_match_is_seen_from_both_sides_with_the_result_flipped():
     for result, flipped in (("win", "loss"), ("loss", "win"), ("draw", "draw"), (None, None)):
         assert tournament._views({"blue": blue, "red": red, "result": result}) == [
             (blue, red, result), (red, blue, flipped)]
+
+
+def test_pairs_mean_each_side_s_race_figures_over_the_matches_that_have_them():
+    """The first turntable grasp and the dynamic cycle: each pair's mean (to 0.01 s) over its
+    side's finished matches that have one, None when none has; a side's counts without a
+    robot entry count no robot contact."""
+    def run(seed, ours, theirs):
+        return {"seed": seed, "result": "draw", "error": None,
+                "blue": tournament._side("tower", 0, {"static": 4, "dynamic": 0},
+                                         {"violations": 0, "counts": {}}, ours),
+                "red": tournament._side("seed", 0, {"static": 4, "dynamic": 0},
+                                        {"violations": 0, "counts": {"contact": 2}}, theirs)}
+
+    runs = [run(0, {"first_turntable_grasp_s": 40.0, "dynamic_cycle_s_mean": 10.0}, None),
+            run(1, {"first_turntable_grasp_s": 50.333}, {"dynamic_cycle_s_mean": 12.0}),
+            run(2, None, None)]
+    pairs = {(p["ours"], p["theirs"]): p for p in tournament.pairs(["seed", "tower"], runs)}
+    ts, st = pairs[("tower", "seed")], pairs[("seed", "tower")]
+    assert (ts["our_first_turntable_grasp_s"], ts["their_first_turntable_grasp_s"]) == (
+        45.17, None)
+    assert (ts["our_dynamic_cycle_s"], ts["their_dynamic_cycle_s"]) == (10.0, 12.0)
+    assert (st["our_first_turntable_grasp_s"], st["their_first_turntable_grasp_s"]) == (
+        None, 45.17)
+    assert (st["our_dynamic_cycle_s"], st["their_dynamic_cycle_s"]) == (12.0, 10.0)
+    assert ts["robot_contacts"] == st["robot_contacts"] == 0
+
+
+def test_an_interrupted_tournament_s_table_says_how_many_matches_were_played():
+    """The table of an interrupted tournament ends with the matches played and cancelled."""
+    text = tournament.table({"pairs": [], "runs": [{}] * 3, "cancelled": [{}] * 5,
+                             "interrupted": True})
+    assert text.splitlines()[-1] == "interrupted: 3 matches played, 5 cancelled"
+    assert "interrupted" not in tournament.table({"pairs": [], "runs": []})
