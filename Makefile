@@ -18,10 +18,10 @@ $(RUN_STAMP): pyproject.toml | $(PY)
 	$(PIP) -e .
 	@touch $@
 
-# The tests also run the Ray engine and Optuna studies (the cluster extra) and the reference
-# AprilTag 3 detector (the apriltag extra).
+# The tests also run the Ray engine and Optuna studies (the cluster extra), the reference
+# AprilTag 3 detector (the apriltag extra) and the MuJoCo arena (the mujoco extra).
 $(STAMP): pyproject.toml | $(PY)
-	$(PIP) -e '.[test,cluster,apriltag]'
+	$(PIP) -e '.[test,cluster,apriltag,mujoco]'
 	@touch $@ $(RUN_STAMP)
 
 run: $(RUN_STAMP)
@@ -38,10 +38,19 @@ bench: $(STAMP)
 	$(PY) benchmarks/trajectory.py
 
 # Mutation testing (not part of `make test`): one file at a time, niced, each mutant checked by
-# the fast tests that reach it. `make mutate MUTATE=states/machine.py` runs one file.
+# the fast tests that reach it. `make mutate MUTATE=states/machine.py` runs one file;
+# FILE:NAME,NAME runs only the functions whose mutmut names start so (x_f: a function f,
+# xǁCǁ: the methods of class C).
 MUTATE ?= app/match/safety.py app/backends/sim/referee.py states/actions/context.py \
           states/actions/scan.py states/actions/grasp.py states/actions/place.py \
-          states/actions/dynamic.py states/actions/recover.py states/controller.py states/machine.py states/skills.py motion/grasp.py
+          states/actions/dynamic.py states/actions/recover.py states/controller.py states/machine.py states/skills.py motion/grasp.py \
+          app/backends/sim/monitor.py app/backends/sim/robot.py:x_fingers_done \
+          app/perception/turntable.py app/perception/handeye.py \
+          app/commands/eval.py:x_summarize,x__diagnosis,x__state_at,x_aggregate,x__spread,x__timing_and_calibration,x__head_to_head \
+          app/commands/tournament.py:x__side,x__views,x_pairs,x_table \
+          app/backends/course/emulation.py \
+          app/backends/course/adapter.py:x_stream_refusal,xǁStreamTolerancesǁ,xǁStreamWatchǁ \
+          app/backends/course/bridge.py app/backends/course/client.py
 MUTATE_JOBS ?= 1
 
 $(VENV)/.mutate: $(STAMP)
@@ -50,8 +59,10 @@ $(VENV)/.mutate: $(STAMP)
 
 mutate: $(VENV)/.mutate
 	@mkdir -p mutants
-	@for f in $(MUTATE); do m=$$(echo $${f%.py} | tr / .); echo "mutmut: $$f"; \
-	  nice -n 10 $(VENV)/bin/mutmut run --max-children $(MUTATE_JOBS) "$$m.x*" \
+	@set -f; for f in $(MUTATE); do p=$${f%%:*}; m=$$(echo $${p%.py} | tr / .); names=x; \
+	  case $$f in *:*) names=$$(echo $${f#*:} | tr , ' ');; esac; \
+	  globs=; for n in $$names; do globs="$$globs $$m.$$n*"; done; echo "mutmut: $$f"; \
+	  nice -n 10 $(VENV)/bin/mutmut run --max-children $(MUTATE_JOBS) $$globs \
 	    > mutants/run.log 2>&1 || { tail -20 mutants/run.log; exit 1; }; done
 	$(PY) tools/mutation_score.py
 

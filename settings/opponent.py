@@ -33,9 +33,9 @@ def opponent_settings(settings: Settings) -> Settings | None:
     opp = settings.opponent
     if not opp.plays:
         return None
-    if settings.backend != "pybullet":
-        raise SettingsError([f"opponent: {opp.strategy!r} plays only on the pybullet backend "
-                             f"(got backend {settings.backend!r}); use --opponent still"])
+    if settings.backend not in ("pybullet", "mujoco"):  # one world, two controllers
+        raise SettingsError([f"opponent: {opp.strategy!r} plays only on the pybullet and mujoco "
+                             f"backends (got backend {settings.backend!r}); use --opponent still"])
     cli = {"team": OTHER_TEAM[settings.team], "strategy": opp.strategy}
     try:
         theirs = load_settings(opp.config, opp.overrides, env={}, cli=cli)
