@@ -25,7 +25,8 @@ from app.backends.sim import imaging, layout
 from app.backends.sim.lockstep import SoloClock
 from app.backends.sim.realism import RobotRealism
 from app.backends.sim.robot import (FLOW_STRIDE, GRIPPER_MIN_S, GRIPPER_SETTLE_S, MAX_CHARGE_S,
-                                    PANDA_LIMITS, START_TOL, _backend_call, fingers_done)
+                                    PANDA_LIMITS, START_TOL, _backend_call, camera_path,
+                                    fingers_done)
 from motion import kinematics, panda
 from motion.trajectory import LimitViolation, Trajectory, validate
 from settings.model import Settings
@@ -261,21 +262,7 @@ class MjRobot:
     def image(self, T_world_camera: np.ndarray) -> np.ndarray:
         """SimRobot's camera path: the render, then (realism) a spurious tag, the motion blur,
         the lens distortion and the sensor noise. No time passes."""
-        r = self.realism
-        if not r.camera_effects:
-            return self.renderer.render(T_world_camera)
-        s = r.settings
-        if s.motion_blur:
-            image, depth, body = self.renderer.render_layers(T_world_camera)
-        else:
-            image = self.renderer.render(T_world_camera)
-        if s.false_tag_rate > 0 and r.false_tags.random() < s.false_tag_rate:
-            image, _ = imaging.paste_false_tag(image, r.false_tags)
-            r.frames["false_tags"] += 1
-        if s.motion_blur and s.exposure_s > 0:
-            image = imaging.blur(image, self._flow(depth, body, T_world_camera, s.exposure_s))
-        image = self.lens.distort(image)
-        return imaging.add_noise(image, s.image_noise_sigma, r.noise)
+        return camera_path(self, T_world_camera)
 
     def _flow(self, depth, body, T_world_camera, exposure_s) -> np.ndarray:
         """[px] image motion of what each pixel sees during the exposure: every body moves

@@ -367,21 +367,7 @@ class SimRobot:
     def image(self, T_world_camera: np.ndarray) -> np.ndarray:
         """The camera path's image from a world pose: the render, then (realism) a spurious tag,
         the motion blur, the lens distortion and the sensor noise. No time passes."""
-        r = self.realism
-        if not r.camera_effects:
-            return self.renderer.render(T_world_camera)
-        s = r.settings
-        if s.motion_blur:
-            image, depth, seg = self.renderer.render_layers(T_world_camera)
-        else:
-            image = self.renderer.render(T_world_camera)
-        if s.false_tag_rate > 0 and r.false_tags.random() < s.false_tag_rate:
-            image, _ = imaging.paste_false_tag(image, r.false_tags)
-            r.frames["false_tags"] += 1
-        if s.motion_blur and s.exposure_s > 0:
-            image = imaging.blur(image, self._flow(depth, seg, T_world_camera, s.exposure_s))
-        image = self.lens.distort(image)
-        return imaging.add_noise(image, s.image_noise_sigma, r.noise)
+        return camera_path(self, T_world_camera)
 
     def _flow(self, depth, seg, T_world_camera, exposure_s) -> np.ndarray:
         """[px] image motion of what each pixel sees during the exposure: blocks move with
@@ -420,3 +406,25 @@ class SimRobot:
 
     def safety_report(self) -> dict:
         return self.monitor.report()
+
+
+def camera_path(robot, T_world_camera: np.ndarray) -> np.ndarray:
+    """A simulated robot's camera image from a world pose (any engine's: `robot` has a
+    `renderer` with render / render_layers, `realism`, `lens` and `_flow(depth, ids, T,
+    exposure_s)`): the render, then (realism) a spurious tag, the motion blur, the lens
+    distortion and the sensor noise."""
+    r = robot.realism
+    if not r.camera_effects:
+        return robot.renderer.render(T_world_camera)
+    s = r.settings
+    if s.motion_blur:
+        image, depth, ids = robot.renderer.render_layers(T_world_camera)
+    else:
+        image = robot.renderer.render(T_world_camera)
+    if s.false_tag_rate > 0 and r.false_tags.random() < s.false_tag_rate:
+        image, _ = imaging.paste_false_tag(image, r.false_tags)
+        r.frames["false_tags"] += 1
+    if s.motion_blur and s.exposure_s > 0:
+        image = imaging.blur(image, robot._flow(depth, ids, T_world_camera, s.exposure_s))
+    image = robot.lens.distort(image)
+    return imaging.add_noise(image, s.image_noise_sigma, r.noise)
