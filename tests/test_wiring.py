@@ -112,7 +112,7 @@ SHORT_MATCH_S = 0.5  # [s] backend time: the controller barely starts
 def test_a_played_match_reports_its_side_s_safety_total(monkeypatch):
     """`play` writes the side's safety section into the run report: a monitor that saw 3
     breaches and a gate that refused nothing give `safety.violations` 3."""
-    import app.backends.pybullet as backend
+    import app.backends.sim.session as backend  # where the simulated sessions build parts
     from app.match import wiring
 
     real = backend.robot_parts
