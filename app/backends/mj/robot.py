@@ -13,7 +13,6 @@ PyBullet's world).
 
 from __future__ import annotations
 
-import contextlib
 import time as _time
 
 import numpy as np
@@ -25,18 +24,33 @@ from app.backends.sim import imaging, layout
 from app.backends.sim.lockstep import SoloClock
 from app.backends.sim.realism import RobotRealism
 from app.backends.sim.robot import (FLOW_STRIDE, GRIPPER_MIN_S, GRIPPER_SETTLE_S, MAX_CHARGE_S,
-                                    PANDA_LIMITS, START_TOL, _backend_call, camera_path,
-                                    fingers_done)
-from motion import kinematics, panda
-from motion.trajectory import LimitViolation, Trajectory, validate
+                                    SimRobot, _backend_call, fingers_done)
+from motion import panda
+from motion.trajectory import Trajectory
 from settings.model import Settings
-from states.robot import CameraFrame, ExecResult, GripperState, JointState, SafetyError
+from states.robot import CameraFrame, ExecResult, GripperState
 
 MAX_FORCE = 70.0  # [N] the Franka Hand's grasp force limit (DESIGN section 2)
 
 
 class MjRobot:
     """A team's Panda in `world`, implementing states.robot.Robot."""
+
+    # SimRobot's own, engine-independent (they read only the clock, the realism, the monitor
+    # and the engine-specific methods below)
+    start = SimRobot.start
+    uncharged = SimRobot.uncharged
+    _now = SimRobot._now
+    time = SimRobot.time
+    _measured = SimRobot._measured
+    joint_state = SimRobot.joint_state
+    _validate = SimRobot._validate
+    wait = SimRobot.wait
+    gripper_state = SimRobot.gripper_state
+    T_base_camera = SimRobot.T_base_camera
+    T_world_camera_true = SimRobot.T_world_camera_true
+    image = SimRobot.image
+    safety_report = SimRobot.safety_report
 
     def __init__(self, world: MjWorld, settings: Settings | None = None, clock=None):
         s = world.settings if settings is None else settings
@@ -66,21 +80,6 @@ class MjRobot:
 
     # -- clock and charging (SimRobot's) ----------------------------------------------------
 
-    def start(self) -> None:
-        """The start signal: backend time 0 now, compute charging from here."""
-        self._t0_steps = self.world.steps
-        self._wall_mark = _time.perf_counter()
-        self._owed_s = 0.0
-
-    @contextlib.contextmanager
-    def uncharged(self):
-        """Wall time spent inside is the application's own, not charged to the match clock."""
-        start = _time.perf_counter()
-        try:
-            yield
-        finally:
-            self._wall_mark += _time.perf_counter() - start
-
     def _charge(self):
         if not self.charge_compute:
             return
@@ -92,9 +91,6 @@ class MjRobot:
             self.charged_s += n * self.world.dt
             yield from self._step(n)
 
-    def _now(self) -> float:
-        return (self.world.steps - self._t0_steps) * self.world.dt
-
     def _control_tick(self) -> bool:
         return (self.world.steps - self._t0_steps) % self.substeps == 0
 
@@ -105,38 +101,10 @@ class MjRobot:
             if self._control_tick():
                 self.monitor.check_state(self._now())
 
-    @_backend_call
-    def time(self) -> float:
-        return self._now()
-
     # -- arm --------------------------------------------------------------------------------
 
     def _q_dq(self) -> tuple[np.ndarray, np.ndarray]:
         return self.world.arm_state(self.team)
-
-    def _measured(self) -> tuple[np.ndarray, np.ndarray]:
-        q, dq = self._q_dq()
-        return q + self.realism.joint_offsets, dq
-
-    @_backend_call
-    def joint_state(self) -> JointState:
-        q, dq = self._measured()
-        return JointState(q, dq, self._now())
-
-    def _validate(self, traj: Trajectory) -> None:
-        """SimRobot's last check before streaming (limits, start, floor)."""
-        if not self.monitor.check_command(traj.q, self._now()):
-            raise SafetyError(f"trajectory leaves the joint limits: {self.monitor.events[-1:]}")
-        q_now, _ = self._measured()
-        gap = np.abs(traj.q[0] - q_now).max()
-        if gap > START_TOL:
-            raise SafetyError(f"trajectory starts {gap:.3f} rad from the measured configuration "
-                              f"(allowed {START_TOL})")
-        floor = self.settings.safety.floor_z - self.T_world_base[2, 3]
-        try:
-            validate(traj, PANDA_LIMITS, floor_z=floor)
-        except LimitViolation as exc:
-            raise SafetyError(f"trajectory refused by the simulator: {exc}") from exc
 
     @_backend_call
     def execute(self, trajectory: Trajectory, deadline: float | None = None,
@@ -176,10 +144,6 @@ class MjRobot:
         """Nothing stops this arm but the controller (no faults here): always enabled."""
         return True
 
-    @_backend_call
-    def wait(self, seconds: float):
-        yield from self._step(max(0, int(round(seconds / self.world.dt))))
-
     # -- gripper ----------------------------------------------------------------------------
 
     def _gripper_state(self) -> GripperState:
@@ -189,10 +153,6 @@ class MjRobot:
             forces=(abs(states[0][3]), abs(states[1][3])),
             t=self._now(),
         )
-
-    @_backend_call
-    def gripper_state(self) -> GripperState:
-        return self._gripper_state()
 
     @_backend_call
     def gripper(self, width: float, force: float, deadline: float):
@@ -231,16 +191,6 @@ class MjRobot:
 
     # -- camera -----------------------------------------------------------------------------
 
-    def T_base_camera(self, q: np.ndarray | None = None) -> np.ndarray:
-        """(4, 4) believed camera pose (OpenCV axes) in the base frame at q (default: measured)."""
-        if q is None:
-            q, _ = self._measured()
-        return kinematics.forward(q) @ self.T_ee_camera
-
-    def T_world_camera_true(self) -> np.ndarray:
-        q, _ = self._q_dq()
-        return self.T_world_base @ kinematics.forward(q) @ self.T_ee_camera_true
-
     @_backend_call
     def camera(self):
         """A frame as SimRobot's: rendered from the true camera, then the camera path's realism;
@@ -258,11 +208,6 @@ class MjRobot:
         frame = CameraFrame(image, K, self.T_base_camera(), self._now(), dist)
         self._last_frame = frame
         return frame
-
-    def image(self, T_world_camera: np.ndarray) -> np.ndarray:
-        """SimRobot's camera path: the render, then (realism) a spurious tag, the motion blur,
-        the lens distortion and the sensor noise. No time passes."""
-        return camera_path(self, T_world_camera)
 
     def _flow(self, depth, body, T_world_camera, exposure_s) -> np.ndarray:
         """[px] image motion of what each pixel sees during the exposure: every body moves
@@ -293,5 +238,3 @@ class MjRobot:
         coarse = (coarse * FLOW_STRIDE).astype(np.float32)
         return cv2.resize(coarse, (full_w, full_h), interpolation=cv2.INTER_LINEAR)
 
-    def safety_report(self) -> dict:
-        return self.monitor.report()
