@@ -83,7 +83,7 @@ def _note_stall(c: Context, stall: str) -> None:
     stalled = last is not None and not last["recovered"]
     if stall and not stalled:
         c.skills.note("turntable", stall)
-    elif not stall and stalled and turntable_stalled(c) == "" and _speed_known(c):
+    elif not stall and stalled and _speed_known(c):
         c.skills.note("turntable", "turning again", recovered=True)
 
 

@@ -67,8 +67,8 @@ class Settler:
         p = self.world.p
         seen: set[int] = set()
         for start in self._bodies:
-            if start in seen or self.rest[start] < self.after_s:
-                continue
+            if start in seen or start in self.asleep or self.rest[start] < self.after_s:
+                continue  # an island we put to sleep is not walked again until it moves
             island, todo, ok = set(), [start], True
             while todo:
                 body = todo.pop()
