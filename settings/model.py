@@ -210,6 +210,11 @@ class SimSettings(_Group):
     charge_compute: bool = Field(
         True, description="controller compute time advances the match clock (as on hardware)"
     )
+    frame_stamp: Literal["capture", "delivery"] = Field(
+        "capture", description="a camera frame's time and camera pose: at its capture (as a "
+        "camera driver stamps its images), or at its delivery realism.frame_latency_s later "
+        "(a pipeline that stamps frames on arrival)"
+    )
     camera_width: int = Field(800, ge=64, le=1920, description="[px] wrist camera image width")
     camera_height: int = Field(448, ge=48, le=1080, description="[px] wrist camera image height")
     camera_hfov_deg: float = Field(
@@ -254,8 +259,22 @@ class CalibrationSettings(_Group):
         "fitted with the mount (each view's kinematic error then does not land on the mount); "
         "0 takes the measured joints as exact",
     )
+    focal_correction: float = Field(
+        0.0, ge=-0.05, le=0.05, description="[1] the camera's focal lengths over the ones it "
+        "publishes, minus 1 (written by `python -m app calibrate`)",
+    )
+    focal_sigma: float = Field(
+        0.03, ge=0, le=0.1, description="[1] 1-sigma of the published focal length's error, "
+        "fitted with the mount (from views at two distances); 0 takes the published intrinsics "
+        "as exact",
+    )
     view_distance: float = Field(
         0.32, ge=0.15, le=0.6, description="[m] camera to the static platform's centre"
+    )
+    far_view_distance: float = Field(
+        0.42, ge=0, le=0.6, description="[m] camera to the platform's centre in every other wrist "
+        "yaw's views, the first one's included (the focal length is observable only from two "
+        "distances; at 0.45 m a third of them are out of reach); 0: all views at view_distance",
     )
     yaw_step_deg: float = Field(
         60.0, ge=10, le=180, description="[deg] between the wrist yaws of the views"

@@ -29,6 +29,11 @@ class ViewPlan:
     distance: float  # [m] camera to target along its axis
     yaws_deg: tuple[float, ...]  # [deg] wrist yaws (TCP x about the vertical)
     tilts_deg: tuple[tuple[float, float], ...]  # [deg] tilts about TCP x and TCP y
+    far_distance: float = 0.0  # [m] every other yaw's views (the 1st, 3rd, ...) from here; 0: none
+
+    def distance_of(self, i: int) -> float:
+        """[m] the camera's distance to the target in the views of the i-th yaw (0-based)."""
+        return self.far_distance if self.far_distance > 0 and i % 2 == 0 else self.distance
 
 
 def rot_x(a: float) -> np.ndarray:
@@ -55,10 +60,11 @@ def view_pose(target, distance: float, yaw: float, tilt_x: float, tilt_y: float,
 
 
 def view_poses(plan: ViewPlan, T_ee_camera: np.ndarray) -> list[np.ndarray]:
-    """Every (yaw, tilt) combination's TCP pose, yaws outermost."""
-    return [view_pose(plan.target, plan.distance, math.radians(y), math.radians(tx),
+    """Every (yaw, tilt) combination's TCP pose, yaws outermost, each yaw's views from its
+    distance."""
+    return [view_pose(plan.target, plan.distance_of(i), math.radians(y), math.radians(tx),
                       math.radians(ty), T_ee_camera)
-            for y in plan.yaws_deg for tx, ty in plan.tilts_deg]
+            for i, y in enumerate(plan.yaws_deg) for tx, ty in plan.tilts_deg]
 
 
 def reachable_views(poses, ik, q_start: np.ndarray) -> list[np.ndarray]:
@@ -108,7 +114,7 @@ def view_plan(settings, yaw_step_deg: float | None = None) -> ViewPlan:
     yaws = tuple(-180.0 + step * (i + 0.5) for i in range(n))
     t = cs.tilt_deg
     tilts = ((0.0, 0.0), (t, 0.0), (0.0, t)) if t > 0 else ((0.0, 0.0),)
-    return ViewPlan(target, cs.view_distance, yaws, tilts)
+    return ViewPlan(target, cs.view_distance, yaws, tilts, cs.far_view_distance)
 
 
 def run_calibration(skills, settings, q_start: np.ndarray, deadline: float,
@@ -124,8 +130,8 @@ def run_calibration(skills, settings, q_start: np.ndarray, deadline: float,
     qs = reachable_views(poses, skills.ik, q_start)
     views = take_views(skills, qs, deadline)
     try:
-        return (perception.calibrate(views, cs.height_sigma, joint_sigma=cs.joint_sigma),
-                len(views), "")
+        return (perception.calibrate(views, cs.height_sigma, joint_sigma=cs.joint_sigma,
+                                     focal_sigma=cs.focal_sigma), len(views), "")
     except Exception as err:  # noqa: BLE001 - a failed calibration leaves the mount as it was
         return None, len(views), f"{type(err).__name__}: {err}"
 

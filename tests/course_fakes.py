@@ -93,6 +93,7 @@ class FakeCourse:
         self.camera = CameraTopics()
         self.publishing = True
         self.D = ()  # the CameraInfo's distortion (plumb_bob); empty: a pinhole
+        self.latency = 0.0  # [s] an image's header stamp is this much before its delivery
 
     def time(self):
         return self.now
@@ -109,7 +110,7 @@ class FakeCourse:
             self.camera.on_info(SimpleNamespace(K=K, D=self.D))
             self.camera.on_image(SimpleNamespace(
                 encoding="rgb8", height=448, width=800, step=800 * 3, data=image.tobytes(),
-                header=SimpleNamespace(stamp=self.now)))
+                header=SimpleNamespace(stamp=self.now - self.latency)))
 
 
 @contextmanager

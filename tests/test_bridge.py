@@ -365,3 +365,19 @@ def test_the_labs_published_lens_distortion_reaches_the_frames():
         course.D = [0.0] * 5
         assert robot.camera().dist is None
         c.close()
+
+
+def test_an_images_header_stamp_crosses_the_bridge_as_the_frames_time():
+    """The lab's Image header stamp (capture time, ROS clock) is the adapter's frame time."""
+    from app.backends.course.adapter import FrankaRobot
+
+    course = FakeCourse()
+    with served(course) as port:
+        c = _client(port)
+        robot = FrankaRobot(RemoteArm(c), lambda: float(c.call("time")),
+                            lambda s: c.call("sleep", s), BridgeImageSource(c))
+        robot.start()
+        course.now += 3.0
+        course.latency = 0.05
+        assert robot.camera().t == pytest.approx(2.95)
+        c.close()

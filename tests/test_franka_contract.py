@@ -14,6 +14,7 @@ not that a Panda would do the same.
 from __future__ import annotations
 
 import numpy as np
+from types import SimpleNamespace
 import pytest
 
 from app.backends.course.adapter import (
@@ -311,6 +312,28 @@ def test_camera_pose_is_fk_times_the_mount():
         frame.T_base_camera, kinematics.forward(panda.Q_NEUTRAL) @ panda.T_EE_CAMERA, atol=1e-12
     )
     assert isinstance(frame.K, np.ndarray) and frame.K.shape == (3, 3)
+
+
+def test_a_frame_is_stamped_with_its_images_capture_time():
+    """The image's header stamp (the course's clock, as the driver stamped it) is the frame's
+    time, in backend time; a stamp in the future is now, and an image without a header is
+    stamped on arrival. Through the bridge's image source the stamp survives the socket."""
+    from app.backends.course.adapter import ImageSource
+    from app.backends.course.emulation import camera_info_message, image_message
+
+    arm, clock = RecordingArmController(panda.Q_NEUTRAL), FakeClock()
+    source = ImageSource()
+    source.on_info(camera_info_message(np.eye(3), 5, 6, 0.0))
+    robot = FrankaRobot(arm, clock, clock.sleep, source)
+    robot.start()  # backend time 0 at clock 100 s
+    clock.t += 2.0
+    source.on_image(image_message(np.zeros((6, 5, 3), np.uint8), "rgb8", 101.95))
+    assert robot.camera().t == pytest.approx(1.95)
+    source.on_image(image_message(np.zeros((6, 5, 3), np.uint8), "rgb8", 103.0))
+    assert robot.camera().t == pytest.approx(2.0), "never later than now"
+    source.on_image(SimpleNamespace(encoding="rgb8", height=6, width=5, step=15,
+                                    data=bytes(90)))
+    assert source.stamp is None and robot.camera().t == pytest.approx(2.0)
 
 
 def test_a_stream_after_a_pause_first_holds_for_the_controller_switch():

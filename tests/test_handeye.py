@@ -46,14 +46,16 @@ def _blocks(rng: np.random.Generator) -> dict[int, np.ndarray]:
 
 
 def _views(blocks, T_true, rng, T_believed=panda.T_EE_CAMERA, noise=2.0,
-           tag_errors=None, joint_offsets=None) -> list[View]:
-    """Views from every reachable pose of PLAN: the image rendered through the true mount,
+           tag_errors=None, joint_offsets=None, plan=PLAN, focal_error=0.0) -> list[View]:
+    """Views from every reachable pose of `plan`: the image rendered through the true mount,
     the TCP pose from FK of the measured joints (what the robot knows; measured = true +
-    joint_offsets [rad])."""
+    joint_offsets [rad]); each view carries the published intrinsics, whose focal lengths are
+    1 + focal_error times the true ones."""
     det, K = TagDetector(), synth.intrinsics()
+    K_published = handeye_fit.focal_corrected(K, focal_error)
     views, q = [], panda.Q_NEUTRAL
     offsets = np.zeros(7) if joint_offsets is None else np.asarray(joint_offsets, float)
-    for T in view_poses(PLAN, T_believed):
+    for T in view_poses(plan, T_believed):
         try:
             q = kinematics.inverse(T, q)
         except kinematics.IKError:
@@ -63,7 +65,7 @@ def _views(blocks, T_true, rng, T_believed=panda.T_EE_CAMERA, noise=2.0,
                                               tag_errors=tag_errors)))
         if tags:
             q_measured = q + offsets
-            views.append(View(kinematics.forward(q_measured), K, tags, q_measured))
+            views.append(View(kinematics.forward(q_measured), K_published, tags, q_measured))
     return views
 
 
@@ -137,6 +139,68 @@ def test_joint_encoder_offsets_are_fitted_with_the_mount():
     exact = solve_mount(views, panda.T_EE_CAMERA, _priors())
     assert mount_error(exact.T_ee_camera, T_true)[0] > TRANSLATION_TOL_MM
     assert exact.joint_offsets_mrad == (0.0,) * 7
+
+
+FOCAL_ERROR = 0.01  # [1] published over true focal length - 1: the hardware profile's
+
+
+def test_a_focal_length_error_is_fitted_from_views_at_two_distances():
+    """The camera publishes focal lengths 1 % too long. Every other yaw's views 0.42 m away,
+    fitting the focal length with the mount finds the true one within 0.3 % and the mount
+    within 1 mm; taking the intrinsics as exact leaves the mount further off (here the tags'
+    apparent scale takes most of the error; in the simulator, whose tilted views see the
+    blocks' side tags, it cannot, and the mount moved 3-7 mm)."""
+    rng = np.random.default_rng(5)
+    T_true = with_correction(panda.T_EE_CAMERA, *CASES[0])
+    blocks = _blocks(rng)
+    two = ViewPlan(PLAN.target, PLAN.distance, PLAN.yaws_deg, PLAN.tilts_deg, far_distance=0.42)
+    views = _views(blocks, T_true, rng, plan=two, focal_error=FOCAL_ERROR, noise=1.0)
+    assert len(views) >= 12
+    est = solve_mount(views, panda.T_EE_CAMERA, _priors(), focal_sigma=0.03)
+    mm, deg = mount_error(est.T_ee_camera, T_true)
+    assert mm <= 1.0 and deg <= ROTATION_TOL_DEG, f"{mm:.2f} mm {deg:.3f} deg"
+    true_correction = 1.0 / (1.0 + FOCAL_ERROR) - 1.0
+    assert abs(est.focal_correction - true_correction) <= 0.003, est.focal_correction
+    assert est.as_dict()["focal_correction"] == round(est.focal_correction, 5)
+
+    exact = solve_mount(views, panda.T_EE_CAMERA, _priors())
+    assert exact.focal_correction == 0.0
+    assert mount_error(exact.T_ee_camera, T_true)[0] > mm
+
+
+def test_the_focal_correction_is_applied_to_every_later_frame():
+    """Perception uses the calibrated focal lengths: a frame's intrinsics, as perception
+    detects with them, are the published ones times 1 + the correction (principal point
+    kept); the settings' correction (from `python -m app calibrate`) is in use from the
+    start."""
+    s = Settings(team="red")
+    s.calibration.focal_correction = -0.0099
+    p = Perception.from_settings(s)
+    K = synth.intrinsics()
+    frame = synth.frame({}, np.eye(4))
+    used = p.corrected(frame).K
+    np.testing.assert_allclose(used[:2, :2], K[:2, :2] * (1 - 0.0099))
+    np.testing.assert_allclose(used[:2, 2], K[:2, 2])
+    assert Perception.from_settings(Settings(team="red")).corrected(frame) is frame
+
+
+def test_every_other_yaw_views_from_the_far_distance():
+    """The plan alternates its yaws' distances (0.42, 0.32, 0.42, ...), and the settings'
+    far_view_distance 0 keeps every view at view_distance."""
+    s = Settings(team="blue")
+    plan = view_plan(s)
+    assert plan.far_distance == s.calibration.far_view_distance > plan.distance
+    target = np.array(plan.target)
+    poses = view_poses(plan, panda.T_EE_CAMERA)
+    n = len(plan.tilts_deg)
+    for k, T in enumerate(poses):
+        d = np.linalg.norm((T @ panda.T_EE_CAMERA)[:3, 3] - target)
+        expected = plan.far_distance if (k // n) % 2 == 0 else plan.distance
+        assert d == pytest.approx(expected, abs=1e-9)
+    s.calibration.far_view_distance = 0.0
+    flat = view_poses(view_plan(s), panda.T_EE_CAMERA)
+    assert all(np.linalg.norm((T @ panda.T_EE_CAMERA)[:3, 3] - target) == pytest.approx(0.32)
+               for T in flat)
 
 
 def test_views_without_their_joints_take_the_kinematics_as_measured():
@@ -352,7 +416,7 @@ class CalibratingPerception(FakePerception):
         self.joints.append(q)
         return frame.T_base_camera
 
-    def calibrate(self, views, height_sigma, extra=None, joint_sigma=0.0):
+    def calibrate(self, views, height_sigma, extra=None, joint_sigma=0.0, focal_sigma=0.0):
         self.calls += 1
         self.joint_sigmas.append(joint_sigma)
         self.sizes.append(len(views))

@@ -319,7 +319,9 @@ def _over_turntable(world, robot, height: float) -> np.ndarray:
 @pytest.mark.slow
 @pytest.mark.timeout(120)
 def test_latency_delays_a_turntable_blocks_detected_angle_by_speed_times_latency():
-    """A frame delivered `latency` late shows the block where it was: lag = speed x latency."""
+    """A frame delivered `latency` late shows the block where it was: lag = speed x latency
+    behind the block now. It is stamped with its capture time (as a camera driver stamps its
+    images), so a prediction from its stamp to now is a prediction over the latency."""
     from app.perception import Perception
     from app.backends.sim import SimRobot, SimWorld
 
@@ -331,13 +333,17 @@ def test_latency_delays_a_turntable_blocks_detected_angle_by_speed_times_latency
             _over_turntable(w, robot, 0.15)
             t0 = robot.time()
             frame = robot.camera()
-            assert frame.t == pytest.approx(t0 + value, abs=w.dt)
+            assert robot.time() == pytest.approx(t0 + value, abs=w.dt), "delivered late"
+            assert frame.t == pytest.approx(t0, abs=w.dt), "stamped at capture"
             est = {e.block: e for e in Perception(w.arena, "blue").estimate(frame)}
             assert 8 in est, f"{label}: the turntable block was not detected"
             p_seen = layout.T_world_base(w.arena, "blue") @ est[8].T_base_block[:, 3]
-            p_true = w.block_pose("cube8_dynamic")[:, 3]  # now, at the frame's timestamp
+            p_true = w.block_pose("cube8_dynamic")[:, 3]  # now, the frame's delivery
             lag[label] = math.atan2(p_true[1], p_true[0]) - math.atan2(p_seen[1], p_seen[0])
             speed = w.arena.turntable_speed
+            robot.frame_stamp = "delivery"  # sim.frame_stamp: a pipeline stamping on arrival
+            t1 = robot.time()
+            assert robot.camera().t == pytest.approx(t1 + value, abs=w.dt)
     assert lag["late"] - lag["nominal"] == pytest.approx(speed * latency, rel=LAG_RTOL)
 
 

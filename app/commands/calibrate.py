@@ -68,6 +68,7 @@ def summary(result: dict[str, Any]) -> str:
         "joint encoder offsets fitted (measured - true, joints 2-6): "
         + (", ".join(f"{v:+.2f}" for v in est.joint_offsets_mrad[1:6]) + " mrad"
            if any(est.joint_offsets_mrad) else "none"),
+        f"focal length over the published one: {est.focal_correction:+.2%}",
     ]
     if "error_vs_true" in result:
         e = result["error_vs_true"]
@@ -79,8 +80,9 @@ def summary(result: dict[str, Any]) -> str:
 def settings_toml(result: dict[str, Any], settings: Settings) -> str:
     """The settings file a match reads with --config: the `[calibration]` correction.
     Raises ValueError (pydantic's) when the correction is outside the settings' ranges."""
-    CalibrationSettings(translation=result["translation"], rotation_deg=result["rotation_deg"])
     est = result["estimate"]
+    CalibrationSettings(translation=result["translation"], rotation_deg=result["rotation_deg"],
+                        focal_correction=est.focal_correction)
     fmt = lambda v: "[" + ", ".join(f"{x:.6f}" for x in v) + "]"  # noqa: E731
     return (
         f"# written by `python -m app calibrate --team {settings.team}` "
@@ -88,4 +90,5 @@ def settings_toml(result: dict[str, Any], settings: Settings) -> str:
         "[calibration]\n"
         f"translation = {fmt(result['translation'])}  # [m] TCP x, y, z\n"
         f"rotation_deg = {fmt(result['rotation_deg'])}  # [deg] about TCP x, y, z\n"
+        f"focal_correction = {est.focal_correction:.6f}  # [1] focal lengths / published - 1\n"
     )

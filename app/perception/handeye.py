@@ -13,7 +13,12 @@ Levenberg-Marquardt on the reprojection error, with each block's centre held nea
 position by a prior: a static block rests on a platform of known height (its z), a placed
 block was released at a known TCP pose. Without the placements, a side tag glued 1 mm off
 tilted the fitted mount by up to 0.8 deg and, through the scale (which only tags on more than
-one face make observable), moved its z by up to 4.4 mm. The wrist's yaw axis
+one face make observable), moved its z by up to 4.4 mm. A camera's published focal length
+is itself an estimate: 1 % off, it puts every tag 1 % too far, which from views all taken at
+one distance is the same as a mount shifted along the optical axis (3 mm at 0.32 m); from two
+distances the two differ, and the fit estimates the focal lengths' correction as well (the
+principal point's error is a turn of the camera, which the mount's rotation takes). The
+wrist's yaw axis
 is vertical, so the views alone observe the mount's z only through the tilts; the height prior
 pins it. Tags fitting far worse than the rest (a spurious detection) are dropped and the fit
 repeated.
@@ -90,6 +95,7 @@ class MountEstimate:
     tag_offset_mm: float = 0.0  # [mm] largest fitted offset of a tag on its face
     # [mrad] per joint, measured minus true angle as fitted (0 for the joints not fitted)
     joint_offsets_mrad: tuple[float, ...] = (0.0,) * 7
+    focal_correction: float = 0.0  # [1] the focal length as fitted over the views' own, - 1
 
     def as_dict(self) -> dict:
         """The report's form: translation [m], rotation as roll-pitch-yaw [deg], quality."""
@@ -99,7 +105,8 @@ class MountEstimate:
                 "tags": self.tags, "dropped": self.dropped, "initial": self.initial,
                 "std_mm": round(self.std_mm, 3), "tag_scale": round(self.tag_scale, 5),
                 "tag_offset_mm": round(self.tag_offset_mm, 2),
-                "joint_offsets_mrad": [round(float(v), 3) for v in self.joint_offsets_mrad]}
+                "joint_offsets_mrad": [round(float(v), 3) for v in self.joint_offsets_mrad],
+                "focal_correction": round(self.focal_correction, 5)}
 
 
 # -- small rotation helpers ---------------------------------------------------------------
@@ -246,10 +253,11 @@ class _Problem:
 
     Parameters: the mount change (6), per block x, y, z, yaw (4 each), per fitted joint its
     true minus measured angle [rad] (one each, none without `fk`), the apparent scale - 1 (1),
-    per tag seen its offset on its face dx, dy [m] and turn [rad] (3 each)."""
+    the focal lengths over the views' own - 1 (1, none when focal_sigma is 0), per tag seen
+    its offset on its face dx, dy [m] and turn [rad] (3 each)."""
 
     def __init__(self, views, obs, priors, R0, T0, tag_size, block_size, fk=None,
-                 joint_sigma=0.0):
+                 joint_sigma=0.0, focal_sigma=0.0):
         self.views = views
         self.obs = obs  # list of (view index, block index, face, (4, 2) corners)
         self.priors = priors  # list per block index: Prior or None
@@ -267,7 +275,11 @@ class _Problem:
         self.scale_index = self.joint_index + len(self.joints)
         self.tags = sorted({(b, f) for _, b, f, _ in obs})  # the (block index, face)s seen
         self.tag_of = [self.tags.index((b, f)) for _, b, f, _ in obs]
-        self.size = self.scale_index + 1 + 3 * len(self.tags)
+        self.focal_sigma = focal_sigma
+        # the focal length's correction (one parameter, none when focal_sigma is 0)
+        self.focal_index = self.scale_index + 1 if focal_sigma > 0 else None
+        self.placement_index = self.scale_index + 1 + (focal_sigma > 0)  # the first placement
+        self.size = self.placement_index + 3 * len(self.tags)
         # each placement parameter's prior sigma, in parameter order (dx, dy, turn per tag)
         self.placement_sigma = np.tile([TAG_PLACEMENT_M, TAG_PLACEMENT_M, TAG_PLACEMENT_RAD],
                                        len(self.tags))
@@ -290,7 +302,7 @@ class _Problem:
         """(4, 3) observation k's tag corners in the block frame: the tag drawn 1 + p's scale
         times its nominal size (the detector's corners sit slightly in or out of the true
         ones), offset and turned on its face by its placement parameters."""
-        j = self.scale_index + 1 + 3 * self.tag_of[k]
+        j = self.placement_index + 3 * self.tag_of[k]
         dx, dy, th = p[j: j + 3]
         c, s = math.cos(th), math.sin(th)
         M = (1.0 + p[self.scale_index]) * self.model @ np.array([[c, s, 0.0], [-s, c, 0.0],
@@ -312,6 +324,10 @@ class _Problem:
                 out.append(A @ self.fk(q))
             self._view_cache = (d, out)
         return self._view_cache[1]
+
+    def focal(self, p) -> float:
+        """[1] the fitted focal length over the views' own, - 1 (0 when not fitted)."""
+        return 0.0 if self.focal_index is None else float(p[self.focal_index])
 
     def joint_offsets(self, p) -> np.ndarray:
         """(7,) [rad] measured minus true joint angle, as fitted (0 where not fitted)."""
@@ -335,16 +351,20 @@ class _Problem:
         """(4, 2) [px] residual per observation (of the observation indices `only`)."""
         T_ee_cam, blocks = self.poses(p)
         T_cam_base = [np.linalg.inv(T @ T_ee_cam) for T in self.view_poses(p)]
+        f = self.focal(p)
         out = []
         for k in range(len(self.obs)) if only is None else only:
             i, b, _, uv = self.obs[k]
             T_cx = T_cam_base[i] @ blocks[b]
-            out.append(uv - _project(self.views[i].K, T_cx, self.corners(k, p)))
+            out.append(uv - _project(focal_corrected(self.views[i].K, f), T_cx,
+                                     self.corners(k, p)))
         return out
 
     def residuals(self, p) -> np.ndarray:
         r = [np.concatenate([e.ravel() for e in self.corner_residuals(p)]) / PX_SIGMA]
-        r.append(p[self.scale_index + 1:] / self.placement_sigma)
+        r.append(p[self.placement_index:] / self.placement_sigma)
+        if self.focal_index is not None:
+            r.append(np.array([p[self.focal_index] / self.focal_sigma]))
         for b, prior in enumerate(self.priors):
             if prior is None:
                 continue
@@ -354,6 +374,16 @@ class _Problem:
                     r.append(np.array([(xyz[k] - prior.xyz[k]) / prior.sigma[k]]))
         r.append(np.asarray(p[self.joint_index: self.scale_index]) / max(self.joint_sigma, 1e-12))
         return np.concatenate(r)
+
+
+def focal_corrected(K: np.ndarray, correction: float) -> np.ndarray:
+    """(3, 3) the intrinsics K with both focal lengths (and the skew) times 1 + correction,
+    the principal point kept."""
+    if correction == 0.0:
+        return K
+    out = np.array(K, dtype=float)
+    out[:2, :2] *= 1.0 + correction
+    return out
 
 
 def _delta(d) -> np.ndarray:
@@ -368,7 +398,7 @@ def _jacobian(problem: _Problem, p: np.ndarray, r: np.ndarray) -> np.ndarray:
     rows and its own prior row (the placement priors follow the corners in parameter order),
     so those columns are differenced over those rows alone."""
     J = np.zeros((len(r), len(p)))
-    first = problem.scale_index + 1  # the first placement parameter
+    first = problem.placement_index
     for k in range(first):
         q = p.copy()
         q[k] += FD_STEP
@@ -415,7 +445,7 @@ def _lm(problem: _Problem, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def solve_mount(views: list[View], T_ee_camera_prior: np.ndarray, priors: dict[int, Prior],
                 tag_size: float = 0.03773, block_size: float = 0.05, fk=None,
-                joint_sigma: float = 0.0) -> MountEstimate:
+                joint_sigma: float = 0.0, focal_sigma: float = 0.0) -> MountEstimate:
     """The mount that best explains the views of the blocks in `priors` (other tags ignored).
 
     Starts from cv2.calibrateHandEye's estimate or the prior mount, whichever explains the
@@ -444,7 +474,7 @@ def solve_mount(views: list[View], T_ee_camera_prior: np.ndarray, priors: dict[i
                for i, v in enumerate(used) for t, c in v.tags if block_of(t)[0] in init]
         R0 = np.array([snap_upright(init[b][:3, :3]) for b in keep])
         prob = _Problem(used, obs, [priors[b] for b in keep], R0, T0, tag_size, block_size, fk,
-                        joint_sigma)
+                        joint_sigma, focal_sigma)
         p = np.zeros(prob.size)  # mount, blocks, joint offsets, apparent scale - 1, placements
         for k, b in enumerate(keep):
             T = init[b]
@@ -476,12 +506,13 @@ def solve_mount(views: list[View], T_ee_camera_prior: np.ndarray, priors: dict[i
     except np.linalg.LinAlgError:
         std_mm = math.nan
     T_ee_cam, block_poses = prob.poses(p)
-    placement = p[prob.scale_index + 1:].reshape(-1, 3)  # dx, dy, turn per tag
+    placement = p[prob.placement_index:].reshape(-1, 3)  # dx, dy, turn per tag
     return MountEstimate(T_ee_cam, rms, len({o[0] for o in prob.obs}), len(prob.obs), dropped,
                          label, std_mm, {b: block_poses[k] for k, b in enumerate(keep)},
                          float(p[prob.scale_index]),
                          1000.0 * float(np.max(np.hypot(placement[:, 0], placement[:, 1]))),
-                         tuple(1000.0 * float(v) for v in prob.joint_offsets(p)))
+                         tuple(1000.0 * float(v) for v in prob.joint_offsets(p)),
+                         prob.focal(p))
 
 
 def _initial_blocks(views, T_ee_camera, blocks, tag_size, block_size) -> dict[int, np.ndarray]:

@@ -24,7 +24,8 @@ import numpy as np
 
 from app.perception.detect import DEFAULT_REFINE, TagDetector
 from app.perception.fuse import BlockEstimate, BlockTrack, estimate_block, rotate_about
-from app.perception.handeye import MountEstimate, Prior, View, solve_mount, with_correction
+from app.perception.handeye import (MountEstimate, Prior, View, focal_corrected, solve_mount,
+                                    with_correction)
 from app.perception.regions import Regions
 from app.perception.turntable import TurntableTracker
 from states.robot import CameraFrame
@@ -82,6 +83,7 @@ class Perception:
                                              else T_ee_camera, dtype=float)
         self.T_ee_camera = self.T_ee_camera_believed.copy()  # the mount in use
         self._correction = np.eye(4)  # T_believedcamera_camera: applied to every frame
+        self.focal_correction = 0.0  # [1] the focal lengths in use over the frames' own, - 1
         self.calibration: MountEstimate | None = None
 
     @classmethod
@@ -99,6 +101,7 @@ class Perception:
         p = cls(settings.arena, settings.team, detector.refine, forget_unseen,
                 T_ee_camera=believed, detector=detector)
         p.use_mount(with_correction(believed, cs.translation, cs.rotation_deg))
+        p.focal_correction = cs.focal_correction
         return p
 
     # --- the camera mount ------------------------------------------------------------------
@@ -108,7 +111,11 @@ class Perception:
         self._correction = np.linalg.inv(self.T_ee_camera_believed) @ self.T_ee_camera
 
     def corrected(self, frame: CameraFrame) -> CameraFrame:
-        """The frame with its camera pose moved from the believed mount to the one in use."""
+        """The frame with its camera pose moved from the believed mount to the one in use, and
+        its focal lengths corrected as calibrated."""
+        if self.focal_correction != 0.0:
+            frame = dataclasses.replace(frame, K=focal_corrected(np.asarray(frame.K, float),
+                                                                  self.focal_correction))
         if np.allclose(self._correction, np.eye(4)):
             return frame
         return dataclasses.replace(frame, T_base_camera=frame.T_base_camera @ self._correction)
@@ -127,20 +134,24 @@ class Perception:
                     None if q is None else np.asarray(q, float).copy())
 
     def calibrate(self, views: list[View], height_sigma: float,
-                  extra: dict[int, Prior] | None = None, joint_sigma: float = 0.0) -> MountEstimate:
+                  extra: dict[int, Prior] | None = None, joint_sigma: float = 0.0,
+                  focal_sigma: float = 0.0) -> MountEstimate:
         """Estimate the mount from the views (this team's static blocks rest on their platform:
         centre height known within height_sigma [m]; `extra` adds known targets; joint_sigma
         [rad] > 0 fits the encoder offsets of joints 2-6 too, for views that carry their
-        joints), use it from now on and forget what was tracked under the old one. Raises
+        joints; focal_sigma [1] > 0 fits the camera's focal length too, a fraction of the
+        published one: observable when the views are taken from different distances), use
+        them from now on and forget what was tracked under the old ones. Raises
         CalibrationError."""
         z = self.arena.platform_height + self.arena.block_size / 2
         priors = {b: Prior((math.nan, math.nan, z), (math.inf, math.inf, height_sigma))
                   for b in team_static_blocks(self.team)}
         priors.update(extra or {})
         est = solve_mount(views, self.T_ee_camera, priors, self.arena.tag_size,
-                          self.arena.block_size, kinematics.forward, joint_sigma)
+                          self.arena.block_size, kinematics.forward, joint_sigma, focal_sigma)
         self.calibration = est
         self.use_mount(est.T_ee_camera)
+        self.focal_correction = est.focal_correction
         self.reset()
         return est
 

@@ -515,8 +515,18 @@ class FrankaRobot:
         q, _ = self._measured()
         T_base_camera = kinematics.forward(q) @ self.T_ee_camera
         return CameraFrame(image=np.asarray(image, dtype=np.uint8), K=np.asarray(K, float),
-                           T_base_camera=T_base_camera, t=self.time(),
+                           T_base_camera=T_base_camera, t=self.frame_time(),
                            dist=getattr(self._image_source, "dist", None))
+
+    def frame_time(self) -> float:
+        """[s] backend time of the newest image's capture: its header stamp (the course's clock,
+        as the driver stamped it) where it has one and it is not in the future, else now. The
+        pose paired with it is the one at the request: a look is taken with the arm still."""
+        now = self.time()
+        stamp = getattr(self._image_source, "stamp", None)
+        if stamp is None:
+            return now
+        return min(float(stamp) - self._t0, now)
 
     def enable(self) -> bool:
         """The course's enable_robot() (error recovery after a reflex); the adapter already
@@ -592,6 +602,7 @@ class ImageSource:
     def __init__(self, poll: Callable[[], None] | None = None):
         self._poll = poll
         self._image: np.ndarray | None = None
+        self.stamp: float | None = None  # [s] the newest image's header stamp, if it had one
         self._K: np.ndarray | None = None
         self.dist: np.ndarray | None = None  # (5,) the published lens distortion, or None
         self._error: str | None = None
@@ -600,6 +611,7 @@ class ImageSource:
     def on_image(self, msg) -> None:
         try:
             self._image = image_from_message(msg)
+            self.stamp = message_stamp(msg)
             self.frames += 1
             self._error = None
         except BackendError as exc:  # a callback must not raise; the next call reports it
@@ -619,6 +631,15 @@ class ImageSource:
         if self._image is None or self._K is None:
             return None
         return self._image, self._K
+
+
+def message_stamp(msg) -> float | None:
+    """[s] a ROS message's header stamp (a rospy Time, or seconds), None without one."""
+    stamp = getattr(getattr(msg, "header", None), "stamp", None)
+    if stamp is None:
+        return None
+    to_sec = getattr(stamp, "to_sec", None)
+    return float(to_sec()) if to_sec is not None else float(stamp)
 
 
 # -- start-up ------------------------------------------------------------------------------------

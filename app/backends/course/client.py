@@ -168,7 +168,8 @@ class BridgeImageSource(ImageSource):
             self.on_info(SimpleNamespace(K=header["K"], D=header.get("D") or ()))
             self.on_image(SimpleNamespace(encoding=header["encoding"], height=header["height"],
                                           width=header["width"], step=header["step"],
-                                          data=data))
+                                          data=data,
+                                          header=SimpleNamespace(stamp=header.get("stamp"))))
 
 
 def hello(client: BridgeClient, team: str) -> dict[str, Any]:

@@ -124,6 +124,7 @@ class SimRobot:
         self.lens = self.realism.lens(self.renderer.K, (s.sim.camera_width, s.sim.camera_height))
         self._last_frame: CameraFrame | None = None
         self.charge_compute = s.sim.charge_compute
+        self.frame_stamp = s.sim.frame_stamp
         self.compute_factor = s.realism.compute_factor
         self.charged_s = 0.0  # [s] backend time charged for controller compute
         self._finger_force = s.robot.gripper_force
@@ -339,8 +340,9 @@ class SimRobot:
     @_backend_call
     def camera(self):
         """A frame: rendered from the true camera, then the camera path's realism (a spurious
-        tag, motion blur, noise); delivered `frame_latency_s` later with that time's believed
-        pose. A dropped request returns the previous frame unchanged."""
+        tag, motion blur, noise); delivered `frame_latency_s` later, stamped with the capture
+        time and the believed pose at capture (a camera driver stamps its images when they are
+        taken). A dropped request returns the previous frame unchanged."""
         r = self.realism
         r.frames["requested"] += 1
         fault = self.faults.camera() if self.faults is not None else None
@@ -355,12 +357,15 @@ class SimRobot:
         if self._last_frame is not None and r.drop_frame():
             r.frames["dropped"] += 1
             return self._last_frame
+        t_capture, T_base_camera = self._now(), self.T_base_camera()
         image = self.image(self.T_world_camera_true())
         latency = r.settings.frame_latency_s
         if latency > 0:  # the frame arrives this much later, the world moving on meanwhile
             yield from self._step(int(round(latency / self.world.dt)))
         K, dist = self.lens.published()
-        frame = CameraFrame(image, K, self.T_base_camera(), self._now(), dist)
+        if self.frame_stamp == "delivery":
+            t_capture, T_base_camera = self._now(), self.T_base_camera()
+        frame = CameraFrame(image, K, T_base_camera, t_capture, dist)
         self._last_frame = frame
         return frame
 
