@@ -167,6 +167,10 @@ def test_a_focal_length_error_is_fitted_from_views_at_two_distances():
     assert exact.focal_correction == 0.0
     assert mount_error(exact.T_ee_camera, T_true)[0] > mm
 
+    perception = Perception(Settings(team="red").arena, "red")  # red's blocks are 4-7
+    fitted = perception.calibrate(views, 0.003, focal_sigma=0.03)
+    assert perception.focal_correction == fitted.focal_correction != 0.0, "used from now on"
+
 
 def test_the_focal_correction_is_applied_to_every_later_frame():
     """Perception uses the calibrated focal lengths: a frame's intrinsics, as perception
