@@ -626,14 +626,15 @@ def test_turntable_before_a_fit_uses_the_prior_and_its_tenth_as_uncertainty():
     assert tr.fitted
 
 
-def test_turntable_block_outside_the_fit_is_turned_on_at_the_fitted_omega():
-    """A block seen once, after the others' fit: turned on from its one sample at the fitted
-    omega, its variance growing with the fit's omega variance."""
+def test_turntable_block_seen_once_is_turned_on_at_the_fitted_omega():
+    """A block seen once, within the window beside another block's samples: its one sample
+    joins the fit with a phase of its own (the block outside the window is the next test's),
+    and it is turned on at the fitted omega, its variance growing with omega's."""
     from app.perception import turntable
 
     tr = TurntableTracker(TT_CENTRE, omega_prior=0.0, window_s=2.0)
     _track(tr, "a", 0.5, 0.24, np.arange(0.0, 3.0, 0.1))
-    tr.add("late", 1.0, _ring_pose(2.0 + TT_OMEGA * 1.0, 0.2))  # older than the window
+    tr.add("late", 1.0, _ring_pose(2.0 + TT_OMEGA * 1.0, 0.2))  # 1.9 s before the newest
     assert tr.omega == pytest.approx(TT_OMEGA, abs=TT_ATOL)
     assert tr.angle("late", 6.0) == pytest.approx(2.0 + TT_OMEGA * 6.0, abs=1e-9)
     var_om = tr.omega_sigma**2
@@ -764,3 +765,141 @@ def test_turntable_recent_omega_sees_a_stall_the_full_window_lags_behind():
     assert tr.omega > 0.5 * TT_OMEGA  # the 12 s fit lags
     assert tr.recent_omega(0.9 * turntable.MIN_SPAN_S) is None
     assert tr.recent_omega(turntable.MIN_SPAN_S + 0.15) is not None  # 0.6 s of samples
+
+
+def test_turntable_recent_omega_takes_its_bounds_as_the_fit_does():
+    """recent_omega counts, as the full fit does, a block whose samples span exactly MIN_SPAN_S
+    as spanning it, and a sample exactly window_s before the newest as in its window."""
+    from app.perception import turntable
+
+    span = turntable.MIN_SPAN_S  # 0.5 s: exact in binary, as are the times below
+    tr = TurntableTracker(TT_CENTRE, omega_prior=0.0)
+    _track(tr, "a", 0.3, 0.24, [1.0, 1.0 + span])
+    assert tr.fitted
+    omega, _ = tr.recent_omega(10.0)
+    assert omega == pytest.approx(TT_OMEGA, abs=TT_ATOL)
+    tr = TurntableTracker(TT_CENTRE, omega_prior=0.0)
+    _track(tr, "a", 0.3, 0.24, [1.0, 1.6, 2.0])
+    # 1.0 is exactly 1 s before the newest: in, so the samples span 1 s (without it, 0.4 s)
+    omega, _ = tr.recent_omega(1.0)
+    assert omega == pytest.approx(TT_OMEGA, abs=TT_ATOL)
+
+
+def test_turntable_recent_omega_needs_one_block_whose_own_samples_span_min_span_s():
+    """Two blocks each seen for less than MIN_SPAN_S, one after the other, so that their
+    samples together span more: no block's own samples give a speed, so recent_omega is None
+    (and there is no fit)."""
+    tr = TurntableTracker(TT_CENTRE, omega_prior=TT_OMEGA)
+    _track(tr, "a", 0.3, 0.24, [0.0, 0.2])
+    _track(tr, "b", 1.3, 0.24, [0.4, 0.6])
+    assert not tr.fitted
+    assert tr.recent_omega(10.0) is None
+
+
+def test_turntable_centre_off_both_axes_is_what_angles_and_radii_are_taken_about():
+    """A turntable centred off both axes (x too, unlike either team's): omega, the phase and
+    the radius are the true ones about that centre, the prediction on the block's circle."""
+    centre = (0.3, -0.8)
+    tr = TurntableTracker(centre, omega_prior=0.0)
+    for t in np.arange(0.0, 3.0, 0.1):
+        tr.add("a", float(t), _ring_pose(0.7 + TT_OMEGA * t, 0.2, centre))
+    assert tr.omega == pytest.approx(TT_OMEGA, abs=TT_ATOL)
+    assert tr.phase("a") == pytest.approx(0.7, abs=1e-7)
+    assert tr.radius("a") == pytest.approx(0.2, abs=TT_ATOL)
+    T, _ = tr.predict("a", 8.0)
+    np.testing.assert_allclose(T, _ring_pose(0.7 + TT_OMEGA * 8.0, 0.2, centre), atol=1e-7)
+
+
+def test_turntable_takes_two_samples_of_a_block_at_the_same_time():
+    """Samples must come in time order, not strictly: a second sample at the newest one's time
+    is taken (the fit unchanged on exact samples); only an older one is refused."""
+    tr = TurntableTracker(TT_CENTRE, omega_prior=0.0)
+    times = np.arange(0.0, 3.0, 0.1)
+    _track(tr, "a", 0.4, 0.24, times)
+    t_last = float(times[-1])
+    tr.add("a", t_last, _ring_pose(0.4 + TT_OMEGA * t_last, 0.24))
+    assert tr.omega == pytest.approx(TT_OMEGA, abs=TT_ATOL)
+    with pytest.raises(ValueError, match="older"):
+        tr.add("a", t_last - 0.01, _ring_pose(0.4 + TT_OMEGA * t_last, 0.24))
+
+
+def test_turntable_unwraps_a_gap_of_two_whole_turns():
+    """A block seen again after two turns and a bit (a fast table, a 25 s gap): its angle is put
+    on the turn nearest the one the fitted omega predicts (4 pi on, not 2 pi), so the fit
+    holds."""
+    w = 0.5  # [rad/s]: 25.1 s is 12.55 rad, two turns less 0.016 rad
+    tr = TurntableTracker(TT_CENTRE, omega_prior=0.0, window_s=60.0)
+    _track(tr, "a", 0.0, 0.24, np.arange(0.0, 3.0, 0.1), omega=w)
+    assert tr.omega == pytest.approx(w, abs=TT_ATOL)
+    _track(tr, "a", 0.0, 0.24, np.arange(28.0, 29.0, 0.1), omega=w)
+    assert tr.omega == pytest.approx(w, abs=1e-7)
+    assert tr.angle("a", 29.0) == pytest.approx(w * 29.0, abs=1e-6)
+
+
+def test_turntable_fit_s_noise_is_its_residual_over_the_degrees_of_freedom():
+    """Samples off an exact line by a known pattern e orthogonal to it (so the fit is exact and
+    e is its residual): the noise is sigma = r sqrt(sum e^2 / (n - blocks - 1)), omega's
+    1-sigma sigma / (r sqrt(S)); with 4 samples (2 degrees of freedom) and with 3 (1)."""
+    r = 0.24
+    for pattern in ((1.0, -1.0, -1.0, 1.0), (1.0, -2.0, 1.0)):
+        e = 0.01 * np.array(pattern)  # [rad], sums of e and of t e are 0
+        times = np.arange(len(e), dtype=float)
+        tr = TurntableTracker(TT_CENTRE, omega_prior=0.0)
+        for t, ek in zip(times, e):
+            tr.add("a", float(t), _ring_pose(0.3 + TT_OMEGA * t + ek, r))
+        S = float(np.sum((times - times.mean()) ** 2))
+        sigma = r * math.sqrt(float(np.sum(e**2)) / (len(e) - 2))
+        assert tr.omega == pytest.approx(TT_OMEGA, abs=TT_ATOL)
+        assert tr.omega_sigma == pytest.approx(sigma / (r * math.sqrt(S)), rel=1e-6), pattern
+
+
+def test_turntable_block_older_than_the_window_is_turned_on_at_the_fitted_omega():
+    """A block last seen before the window (so not in the fit) while another block's samples
+    fit omega: it is turned on from its last sample at the fitted omega, not the prior, its
+    angle variance (floor / r)^2 + dt^2 omega_sigma^2."""
+    from app.perception import turntable
+
+    tr = TurntableTracker(TT_CENTRE, omega_prior=0.0, window_s=2.0)
+    tr.add("old", 0.5, _ring_pose(2.0 + TT_OMEGA * 0.5, 0.2))  # 2.4 s before the newest
+    _track(tr, "a", 0.5, 0.24, np.arange(0.0, 3.0, 0.1))
+    assert tr.omega == pytest.approx(TT_OMEGA, abs=TT_ATOL)
+    assert tr.angle("old", 6.0) == pytest.approx(2.0 + TT_OMEGA * 6.0, abs=1e-8)
+    var = (turntable.ANGLE_NOISE_FLOOR / 0.2) ** 2 + 5.5**2 * tr.omega_sigma**2
+    T, sigma = tr.predict("old", 6.0)
+    np.testing.assert_allclose(T, _ring_pose(2.0 + TT_OMEGA * 6.0, 0.2), atol=1e-8)
+    assert sigma == pytest.approx(math.sqrt(turntable.RADIUS_NOISE_FLOOR**2 + 0.04 * var),
+                                  rel=1e-6)
+
+
+def test_turntable_before_a_fit_turns_the_newest_of_several_samples():
+    """Three samples spanning less than MIN_SPAN_S of a block turning faster than the prior: no
+    fit, so the block is turned on at the prior from its newest sample (not an earlier one),
+    its angle variance (floor / r)^2 + dt^2 (prior / 10)^2 from that sample."""
+    from app.perception import turntable
+
+    prior, w, r = 0.05, 0.5, 0.2
+    tr = TurntableTracker(TT_CENTRE, omega_prior=prior)
+    _track(tr, "a", 1.0, r, [1.0, 1.2, 1.4], omega=w)
+    assert not tr.fitted
+    dt = 3.0 - 1.4
+    assert tr.angle("a", 3.0) == pytest.approx(1.0 + w * 1.4 + prior * dt, abs=1e-9)
+    var = (turntable.ANGLE_NOISE_FLOOR / r) ** 2 + dt * dt * (0.1 * prior) ** 2
+    _, sigma = tr.predict("a", 3.0)
+    assert sigma == pytest.approx(math.sqrt(turntable.RADIUS_NOISE_FLOOR**2 + r * r * var),
+                                  rel=1e-9)
+
+
+def test_turntable_prediction_is_on_the_mean_radius_its_sigma_holds_the_radius_spread():
+    """Two samples of a block at radii 0.23 and 0.25 m (no fit yet): the prediction is on the
+    circle of their mean radius, 0.24 m, at the predicted angle (turned like the block), and
+    its 1-sigma is sqrt(std^2 + r^2 var) with the radii's std, 0.01 m (over the floor)."""
+    from app.perception import turntable
+
+    tr = TurntableTracker(TT_CENTRE, omega_prior=TT_OMEGA)
+    tr.add("a", 1.0, _ring_pose(0.6 + TT_OMEGA * 1.0, 0.23))
+    tr.add("a", 1.2, _ring_pose(0.6 + TT_OMEGA * 1.2, 0.25))
+    assert not tr.fitted
+    T, sigma = tr.predict("a", 3.0)
+    np.testing.assert_allclose(T, _ring_pose(0.6 + TT_OMEGA * 3.0, 0.24), atol=1e-9)
+    var = (turntable.ANGLE_NOISE_FLOOR / 0.25) ** 2 + 1.8**2 * (0.1 * TT_OMEGA) ** 2
+    assert sigma == pytest.approx(math.sqrt(0.01**2 + 0.24**2 * var), rel=1e-9)

@@ -186,7 +186,8 @@ class TurntableTracker:
         return math.atan2(math.sin(a), math.cos(a))
 
     def radius(self, name: str) -> float:
-        """[m] the block's mean distance from the centre over the window."""
+        """[m] the block's mean distance from the centre over its kept samples (up to
+        MAX_SAMPLES, older than the fit's window too: the radius does not change)."""
         q = self._samples.get(name)
         if not q:
             raise TurntableError(f"no samples of {name!r}; known: {self.names}")
