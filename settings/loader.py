@@ -235,6 +235,9 @@ def _describe(error: Mapping[str, Any], data: Mapping[str, Any], origin: Mapping
         msg = str(error.get("msg", "")).removeprefix("Value error, ")
         where = f"{name}: " if field_path else ""  # a whole-model check names its fields
         return f"settings: {where}{msg}{_from(source)}"
+    if kind == "value_error":  # a field's own check: its message says what is allowed
+        msg = str(error.get("msg", "")).removeprefix("Value error, ")
+        return f"settings: {name} = {_show(value)}: {msg}{_from(source)}"
     allowed = _allowed(field, item, with_type=kind not in _RANGE_ERRORS)
     if not allowed:
         allowed = str(error.get("msg", "invalid")).lower()

@@ -235,6 +235,9 @@ MountShift = Annotated[float, Field(ge=-0.1, le=0.1)]  # [m] per TCP axis
 MountTurn = Annotated[float, Field(ge=-15.0, le=15.0)]  # [deg] per TCP axis
 
 
+VIEW_DISTANCE_MIN = 0.15  # [m] closer, the platform's blocks do not fit in the wrist frame
+
+
 class CalibrationSettings(_Group):
     """The wrist camera's mount as the controller knows it, and its self-calibration."""
 
@@ -269,7 +272,8 @@ class CalibrationSettings(_Group):
         "as exact",
     )
     view_distance: float = Field(
-        0.32, ge=0.15, le=0.6, description="[m] camera to the static platform's centre"
+        0.32, ge=VIEW_DISTANCE_MIN, le=0.6, description="[m] camera to the static platform's "
+        "centre"
     )
     far_view_distance: float = Field(
         0.42, ge=0, le=0.6, description="[m] camera to the platform's centre in every other wrist "
@@ -290,6 +294,14 @@ class CalibrationSettings(_Group):
         "(head to head): the calibration's views are only those of wrist yaws this far apart "
         "(fewer views, less turntable time)",
     )
+
+    @field_validator("far_view_distance")
+    @classmethod
+    def _far_view_distance(cls, v: float) -> float:
+        if 0 < v < VIEW_DISTANCE_MIN:
+            raise ValueError(f"must be 0 (every view at view_distance) or in "
+                             f"[{VIEW_DISTANCE_MIN}, 0.6] m")
+        return v
 
 
 class SafetySettings(_Group):

@@ -104,6 +104,17 @@ def test_out_of_range_names_field_value_bounds_and_unit():
     assert "(from --duration)" in msg
 
 
+def test_a_fields_own_check_says_what_it_allows():
+    """A value inside the field's range that its own check refuses (a far calibration view
+    closer than any view may be) gets that check's words, not the range it is inside."""
+    msg = _error(overrides=["calibration.far_view_distance=0.1"])
+    assert msg.startswith("settings: calibration.far_view_distance = 0.1: must be 0 (every view "
+                          "at view_distance) or in [0.15, 0.6] m"), msg
+    assert "(from --set calibration.far_view_distance=0.1)" in msg
+    assert load_settings(overrides=["calibration.far_view_distance=0"], env={}).calibration \
+        .far_view_distance == 0.0
+
+
 def test_wrong_type_says_what_type_is_allowed():
     """A string where a number belongs says it must be a number and gives the range."""
     msg = _error(env={"APP_MATCH__DURATION_S": "soon"})
