@@ -247,6 +247,117 @@ def test_stream_tolerances_refuse_values_that_cannot_work(bad):
         StreamTolerances(**bad)
 
 
+def test_stream_tolerances_accept_the_bounds_of_their_ranges():
+    """The bounds themselves are allowed: no period tolerated beyond the tolerance
+    (stall_periods=0), the whole of the commands' advance (follow_fraction=1), no speed or
+    acceleration term (stall_lag_s=0, stall_lag_s2=0)."""
+    for ok in (dict(stall_periods=0), dict(follow_fraction=1.0), dict(stall_lag_s=0.0),
+               dict(stall_lag_s2=0.0)):
+        (name, value), = ok.items()
+        assert getattr(StreamTolerances(**ok), name) == value
+
+
+def test_stream_refusal_at_margin_one_is_the_courses_own_check():
+    """The course ignores a command more than 0.25 rad or 2.0 rad/s (norms over 7 joints) from
+    the measured state: at margin 1 exactly those steps pass and a hair more is refused; at the
+    default margin the refusal says what we keep under (0.8 of each: 0.2 rad, 1.6 rad/s)."""
+    zero = np.zeros(7)
+    e0 = np.eye(7)[0]
+    assert franka.stream_refusal(STREAM_POSE_STEP * e0, zero, zero, zero, margin=1.0) is None
+    assert franka.stream_refusal(zero, STREAM_VELOCITY_STEP * e0, zero, zero, margin=1.0) is None
+    assert franka.stream_refusal(0.2501 * e0, zero, zero, zero, margin=1.0) is not None
+    assert franka.stream_refusal(zero, 2.001 * e0, zero, zero, margin=1.0) is not None
+    pose = franka.stream_refusal(0.21 * e0, zero, zero, zero)
+    assert pose.startswith("0.210 rad from the measured pose") and "we keep under 0.2)" in pose
+    speed = franka.stream_refusal(zero, 1.7 * e0, zero, zero)
+    assert speed.startswith("1.700 rad/s from the measured velocity")
+    assert "we keep under 1.6)" in speed
+
+
+# -- the stream watch, period by period -----------------------------------------------------
+
+WATCH_T0 = 10.0  # [s] backend time of the first command (a match is under way)
+WATCH_DT = 1.0 / STREAM_HZ  # [s] one control period
+
+
+def test_the_stall_tolerance_grows_with_the_commands_acceleration():
+    """From rest, the next sample's velocity 0.1 rad/s after one period (24 rad/s^2) adds
+    stall_lag_s2 x 24 = 2.4 mrad to stall_tol's 6 mrad: an arm that has not moved is 8 mrad
+    behind and within it, 9 mrad behind and not (stall_periods=0: the first period counts)."""
+    e0 = np.eye(7)[0]
+    tol = StreamTolerances(stall_periods=0)
+    for lag, stalled in ((0.008, False), (0.009, True)):
+        watch = franka.StreamWatch(tol)
+        watch.sent(panda.Q_NEUTRAL, np.zeros(7), panda.Q_NEUTRAL, WATCH_T0)
+        why = watch.check(panda.Q_NEUTRAL, panda.Q_NEUTRAL + lag * e0, 0.1 * e0,
+                          WATCH_T0 + WATCH_DT)
+        assert (why is not None) == stalled, (lag, why)
+    assert "tolerance 0.0084" in why and "24.0 rad/s^2" in why
+
+
+def test_the_stall_tolerance_grows_with_the_last_commands_speed():
+    """A last command at 1 rad/s (norm) adds stall_lag_s x 1 = 4 mrad to stall_tol's 6 mrad: an
+    arm that has not moved is 8 mrad behind the next sample (same velocity) and within it,
+    11 mrad behind and not (stall_periods=0)."""
+    e0 = np.eye(7)[0]
+    tol = StreamTolerances(stall_periods=0)
+    for lag, stalled in ((0.008, False), (0.011, True)):
+        watch = franka.StreamWatch(tol)
+        watch.sent(panda.Q_NEUTRAL, e0, panda.Q_NEUTRAL, WATCH_T0)
+        why = watch.check(panda.Q_NEUTRAL, panda.Q_NEUTRAL + lag * e0, e0, WATCH_T0 + WATCH_DT)
+        assert (why is not None) == stalled, (lag, why)
+    assert "tolerance 0.0100 at 1.00 rad/s" in why
+
+
+def test_an_arm_moving_exactly_the_follow_fraction_of_the_advance_is_following():
+    """Not following is moving *less* than follow_fraction of the commands' advance: with
+    follow_fraction 0.5, an arm that moved 10 mrad while the commands advanced 20 mrad is
+    following, though it is further behind than the tolerance (exact binary arithmetic from
+    zero); 9 mrad is not."""
+    e0 = np.eye(7)[0]
+    zero = np.zeros(7)
+    tol = StreamTolerances(stall_periods=0, follow_fraction=0.5)
+    for moved, stalled in ((0.01, False), (0.009, True)):
+        watch = franka.StreamWatch(tol)
+        watch.sent(0.02 * e0, zero, zero, WATCH_T0)
+        why = watch.check(moved * e0, 0.04 * e0, zero, WATCH_T0 + WATCH_DT)
+        assert (why is not None) == stalled, (moved, why)
+
+
+def test_a_lag_exactly_at_the_tolerance_is_not_behind():
+    """Behind is further than the tolerance: at rest (no speed, no acceleration) a lag of
+    exactly stall_tol from a standing arm is within it, a hair more is not (exact binary
+    arithmetic from zero; stall_periods=0)."""
+    e0 = np.eye(7)[0]
+    zero = np.zeros(7)
+    tol = StreamTolerances(stall_periods=0)
+    for lag, stalled in ((STALL_TOL, False), (STALL_TOL * (1 + 1e-9), True)):
+        watch = franka.StreamWatch(tol)
+        watch.sent(zero, zero, zero, WATCH_T0)
+        why = watch.check(zero, lag * e0, zero, WATCH_T0 + WATCH_DT)
+        assert (why is not None) == stalled, (lag, why)
+
+
+def test_the_periods_behind_must_be_in_a_row():
+    """Default tolerances (stall_periods=2): an arm that stays put for two periods of a stream
+    advancing 10 mrad a period, catches up, and stays put for two more has not stopped
+    following; a third period behind in a row is a stall."""
+    e0 = np.eye(7)[0]
+    watch = franka.StreamWatch()
+    command = [panda.Q_NEUTRAL + 0.01 * k * e0 for k in range(7)]
+    # the measured pose at each period: put, put, caught up with command 2, then put there
+    measured = [command[0], command[0], command[2], command[2], command[2], command[2]]
+    watch.sent(command[0], np.zeros(7), command[0], WATCH_T0)
+    verdicts = []
+    for k in range(1, 7):
+        t = WATCH_T0 + k * WATCH_DT
+        q_now = measured[k - 1]
+        verdicts.append(watch.check(q_now, command[k], np.zeros(7), t))
+        watch.sent(command[k], np.zeros(7), q_now, t)
+    assert verdicts[:5] == [None] * 5, verdicts
+    assert verdicts[5] is not None and "for 3 control periods (> 2)" in verdicts[5]
+
+
 def test_the_constructor_refuses_tolerances_of_the_wrong_type():
     """tolerances must be a StreamTolerances (not a bare number)."""
     clock = FakeClock()

@@ -530,6 +530,20 @@ def test_a_gripper_command_is_done_when_the_fingers_are_still_or_both_grip_at_th
     assert not fingers_done([st(-fast, 0.0), st(edge, 0.0)], 20.0)
 
 
+def test_a_grip_at_a_force_under_one_newton_is_done_too():
+    """Any force above zero makes a grip: moving fingers both pushing at a commanded 0.5 N (the
+    course's clamp allows down to 0.01 N) are done, and at under the grip fraction of it not."""
+    from app.backends.sim.robot import GRIPPER_GRIP_FRACTION, GRIPPER_SETTLE_SPEED, fingers_done
+
+    def st(v, f):  # PyBullet's (position, velocity, reactions, applied force)
+        return (0.025, v, (0.0,) * 6, f)
+
+    fast, force = 3 * GRIPPER_SETTLE_SPEED, 0.5
+    at, under = -GRIPPER_GRIP_FRACTION * force, -0.9 * GRIPPER_GRIP_FRACTION * force
+    assert fingers_done([st(fast, at), st(-fast, -force)], force)
+    assert not fingers_done([st(fast, at), st(-fast, under)], force)
+
+
 TURNTABLE_CLOSE_S = 0.36  # [s] travel from open to the block at gripper speed, plus settling
 TURNTABLE_CLOSE_TILT = 1.0  # [deg] a block squeezed for no longer stays upright
 
