@@ -530,10 +530,13 @@ def test_the_bridge_on_python_3_8_refuses_a_team_parameter_that_is_not_ours(tmp_
 # -- over the emulation ------------------------------------------------------------------------
 
 
+KILL_AFTER_STREAMED = 200  # [commands] streamed to the arm before the test kills the bridge
+
+
 def test_a_franka_sim_match_whose_bridge_dies_ends_with_one_error_and_a_report(monkeypatch):
     """The bridge's child process is killed mid-match: the match ends there (no Recover loop,
     no hang), the report says what was lost, and nothing more is asked of the dead bridge."""
-    from app.backends.course import session
+    from app.backends.course import client, session
     from app.match import play
     from settings import load_settings
 
@@ -544,15 +547,29 @@ def test_a_franka_sim_match_whose_bridge_dies_ends_with_one_error_and_a_report(m
         original(self, settings)
         children.append(self)
 
+    # killed once the match is under way (the arm has been streamed KILL_AFTER_STREAMED
+    # commands, a second or so of the calibration's first move), not after a wall-clock time:
+    # on a loaded machine the child may not even be serving yet after any fixed time
+    answered = client.BridgeClient.call_with_blob
+    streamed = []
+
+    def call_then_kill(self, name, *args):
+        out = answered(self, name, *args)
+        if name == "arm.safe_set_joint_positions_velocities":
+            streamed.append(name)
+            if len(streamed) == KILL_AFTER_STREAMED:
+                children[0].proc.kill()
+                children[0].proc.wait(timeout=CALL_TIMEOUT_S)
+        return out
+
     monkeypatch.setattr(session.BridgeProcess, "__init__", spawn)
+    monkeypatch.setattr(client.BridgeClient, "call_with_blob", call_then_kill)
     settings = load_settings(None, ["sim.charge_compute=false"], cli={
         "team": "blue", "backend": "franka-sim", "duration": 60.0})
-    killer = threading.Timer(4.0, lambda: children[0].proc.kill())
-    killer.start()
-    try:
-        report = play(settings)
-    finally:
-        killer.cancel()
+    report = play(settings)
+    assert children and children[0].proc.poll() is not None, "the bridge was killed"
+    assert report["transitions"][0]["trigger"] == "start", "killed mid-match, after the start"
+    assert report["failures"][-1]["state"] == "Calibrate", "in the calibration's first move"
     # ended where the bridge died, in match time (a Recover loop would play on to the end; the
     # wall time is not asserted: it measures the machine, and the test's timeout bounds a hang)
     assert report["elapsed_s"] < settings.match.duration_s / 2

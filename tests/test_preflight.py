@@ -99,8 +99,11 @@ def test_blocks_not_seen_from_the_scan_pose_fail_the_last_check():
 
 def test_every_check_passes_over_the_emulated_lab(capsys):
     """franka-sim: the same checks over the course API emulation, through the bridge's child
-    process; exit 0."""
-    code = cli.main(["preflight", "--team", "red", "--backend", "franka-sim"])
+    process; exit 0. Compute is not charged: charged, a starved test process (a loaded machine)
+    holds the emulated arm while the scan's stream waits, and the stream's next sample is then
+    refused as too far from the measured pose, which is the machine, not the checks."""
+    code = cli.main(["preflight", "--team", "red", "--backend", "franka-sim",
+                     "--set", "sim.charge_compute=false"])
     lines = capsys.readouterr().out.strip().splitlines()
     assert code == 0, "\n".join(lines)
     assert [line.split()[1] for line in lines] == ["PASS"] * len(preflight.CHECKS)
