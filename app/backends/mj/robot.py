@@ -50,6 +50,7 @@ class MjRobot:
     T_base_camera = SimRobot.T_base_camera
     T_world_camera_true = SimRobot.T_world_camera_true
     image = SimRobot.image
+    camera = SimRobot.camera  # its scheduled faults' branches are inert here (faults is None)
     safety_report = SimRobot.safety_report
 
     def __init__(self, world: MjWorld, settings: Settings | None = None, clock=None):
@@ -191,27 +192,6 @@ class MjRobot:
         return next((b.name for b in self.world.blocks.values() if b.body in held), None)
 
     # -- camera -----------------------------------------------------------------------------
-
-    @_backend_call
-    def camera(self):
-        """A frame as SimRobot's: rendered from the true camera, then the camera path's realism;
-        delivered `frame_latency_s` later, stamped with the capture time and pose."""
-        r = self.realism
-        r.frames["requested"] += 1
-        if self._last_frame is not None and r.drop_frame():
-            r.frames["dropped"] += 1
-            return self._last_frame
-        t_capture, T_base_camera = self._now(), self.T_base_camera()
-        image = self.image(self.T_world_camera_true())
-        latency = r.settings.frame_latency_s
-        if latency > 0:
-            yield from self._step(int(round(latency / self.world.dt)))
-        K, dist = self.lens.published()
-        if self.frame_stamp == "delivery":
-            t_capture, T_base_camera = self._now(), self.T_base_camera()
-        frame = CameraFrame(image, K, T_base_camera, t_capture, dist)
-        self._last_frame = frame
-        return frame
 
     def _flow(self, depth, body, T_world_camera, exposure_s) -> np.ndarray:
         """[px] image motion of what each pixel sees during the exposure: every body moves
