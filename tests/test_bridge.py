@@ -727,7 +727,7 @@ def test_a_new_image_always_gets_a_new_number():
 
 
 def test_an_image_stamp_is_read_from_a_ros_time_or_a_number_or_is_none():
-    """_stamp: a header stamp with to_sec() (rospy.Time) is its seconds, a plain number is
+    """message_stamp: a header stamp with to_sec() (rospy.Time) is its seconds, a plain number is
     itself, a message without a header or a header without a stamp has none."""
     from types import SimpleNamespace as NS
 
@@ -735,10 +735,10 @@ def test_an_image_stamp_is_read_from_a_ros_time_or_a_number_or_is_none():
         def to_sec(self):
             return 12.5
 
-    assert bridge._stamp(NS(header=NS(stamp=Time()))) == 12.5
-    assert bridge._stamp(NS(header=NS(stamp=3))) == 3.0
-    assert bridge._stamp(NS()) is None
-    assert bridge._stamp(NS(header=NS())) is None
+    assert bridge.message_stamp(NS(header=NS(stamp=Time()))) == 12.5
+    assert bridge.message_stamp(NS(header=NS(stamp=3))) == 3.0
+    assert bridge.message_stamp(NS()) is None
+    assert bridge.message_stamp(NS(header=NS())) is None
 
 
 def test_the_detection_count_is_the_detectors_own_or_the_messages_seen():
@@ -852,6 +852,16 @@ def test_a_connection_ends_on_close_or_when_the_client_leaves_and_says_which():
     assert out == [False]
 
 
+def _client_once_listening(port: int, team: str) -> BridgeClient:
+    """A client of a bridge started in a thread, once it listens (up to 500 tries)."""
+    for _attempt in range(500):
+        try:
+            return BridgeClient("127.0.0.1", port, CALL_TIMEOUT_S, team)
+        except BackendUnavailable:
+            time.sleep(0.01)
+    raise AssertionError(f"no bridge listening on port {port}")
+
+
 def test_the_lab_bridge_announces_itself_and_keeps_serving_after_a_client_closes():
     """serve() prints one line naming the team, host and port; on the lab (not emulated, not
     --once) a client that closes leaves the bridge serving the next."""
@@ -864,12 +874,7 @@ def test_the_lab_bridge_announces_itself_and_keeps_serving_after_a_client_closes
                               daemon=True)
     thread.start()
     for _ in range(2):
-        for _attempt in range(500):  # until it listens
-            try:
-                c = BridgeClient("127.0.0.1", port, CALL_TIMEOUT_S, "red")
-                break
-            except BackendUnavailable:
-                time.sleep(0.01)
+        c = _client_once_listening(port, "red")
         assert c.call("time") == 100.0
         c.close()
     assert thread.is_alive()
@@ -891,12 +896,7 @@ def test_a_once_bridge_stops_after_its_first_client():
     thread = threading.Thread(target=bridge.serve, args=(b, "127.0.0.1", port, True, io.StringIO()),
                               daemon=True)
     thread.start()
-    for _attempt in range(500):  # until it listens
-        try:
-            c = BridgeClient("127.0.0.1", port, CALL_TIMEOUT_S, "blue")
-            break
-        except BackendUnavailable:
-            time.sleep(0.01)
+    c = _client_once_listening(port, "blue")
     assert c.call("time") == 100.0
     c.close()
     thread.join(CALL_TIMEOUT_S)

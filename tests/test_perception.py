@@ -721,16 +721,19 @@ def test_turntable_refits_after_every_new_sample_and_forget():
     assert tr.omega == pytest.approx(0.06, abs=TT_ATOL)
 
 
-def test_turntable_unwraps_with_the_fitted_omega_across_a_long_gap():
-    """A block seen again after a gap of most of a turn: its angle unwrapped by the fitted
-    omega (not the prior), so the fit holds."""
-    w = 0.5  # [rad/s] fast, so a 10 s gap is most of a turn (5 rad)
+@pytest.mark.parametrize("resume", [13.0, 28.0], ids=["most_of_a_turn", "two_turns_and_more"])
+def test_turntable_unwraps_with_the_fitted_omega_across_a_long_gap(resume):
+    """A block seen again after a gap, at a fast 0.5 rad/s: most of a turn (10 s, 5 rad), or
+    two turns and a bit (25 s, 12.55 rad: two turns less 0.016 rad). Its angle is put on the
+    turn nearest the one the fitted omega (not the prior) predicts (4 pi on, not 2 pi, after
+    the longer gap), so the fit holds."""
+    w = 0.5  # [rad/s]
     tr = TurntableTracker(TT_CENTRE, omega_prior=0.0, window_s=60.0)
     _track(tr, "a", 0.0, 0.24, np.arange(0.0, 3.0, 0.1), omega=w)
     assert tr.omega == pytest.approx(w, abs=TT_ATOL)
-    _track(tr, "a", 0.0, 0.24, np.arange(13.0, 14.0, 0.1), omega=w)
+    _track(tr, "a", 0.0, 0.24, np.arange(resume, resume + 1.0, 0.1), omega=w)
     assert tr.omega == pytest.approx(w, abs=1e-7)
-    assert tr.angle("a", 14.0) == pytest.approx(w * 14.0, abs=1e-6)
+    assert tr.angle("a", resume + 1.0) == pytest.approx(w * (resume + 1.0), abs=1e-6)
 
 
 def test_turntable_weights_each_block_by_its_radius():
@@ -821,19 +824,6 @@ def test_turntable_takes_two_samples_of_a_block_at_the_same_time():
     assert tr.omega == pytest.approx(TT_OMEGA, abs=TT_ATOL)
     with pytest.raises(ValueError, match="older"):
         tr.add("a", t_last - 0.01, _ring_pose(0.4 + TT_OMEGA * t_last, 0.24))
-
-
-def test_turntable_unwraps_a_gap_of_two_whole_turns():
-    """A block seen again after two turns and a bit (a fast table, a 25 s gap): its angle is put
-    on the turn nearest the one the fitted omega predicts (4 pi on, not 2 pi), so the fit
-    holds."""
-    w = 0.5  # [rad/s]: 25.1 s is 12.55 rad, two turns less 0.016 rad
-    tr = TurntableTracker(TT_CENTRE, omega_prior=0.0, window_s=60.0)
-    _track(tr, "a", 0.0, 0.24, np.arange(0.0, 3.0, 0.1), omega=w)
-    assert tr.omega == pytest.approx(w, abs=TT_ATOL)
-    _track(tr, "a", 0.0, 0.24, np.arange(28.0, 29.0, 0.1), omega=w)
-    assert tr.omega == pytest.approx(w, abs=1e-7)
-    assert tr.angle("a", 29.0) == pytest.approx(w * 29.0, abs=1e-6)
 
 
 def test_turntable_fit_s_noise_is_its_residual_over_the_degrees_of_freedom():

@@ -611,7 +611,9 @@ class ImageSource:
     def on_image(self, msg) -> None:
         try:
             self._image = image_from_message(msg)
-            self.stamp = message_stamp(msg)
+            # seconds: the bridge (bridge.message_stamp) and the emulation send plain numbers
+            stamp = getattr(getattr(msg, "header", None), "stamp", None)
+            self.stamp = None if stamp is None else float(stamp)
             self.frames += 1
             self._error = None
         except BackendError as exc:  # a callback must not raise; the next call reports it
@@ -631,15 +633,6 @@ class ImageSource:
         if self._image is None or self._K is None:
             return None
         return self._image, self._K
-
-
-def message_stamp(msg) -> float | None:
-    """[s] a ROS message's header stamp (a rospy Time, or seconds), None without one."""
-    stamp = getattr(getattr(msg, "header", None), "stamp", None)
-    if stamp is None:
-        return None
-    to_sec = getattr(stamp, "to_sec", None)
-    return float(to_sec()) if to_sec is not None else float(stamp)
 
 
 # -- start-up ------------------------------------------------------------------------------------

@@ -118,7 +118,7 @@ class CameraTopics:
 
     def on_image(self, msg):
         header = {"encoding": msg.encoding, "height": int(msg.height), "width": int(msg.width),
-                  "step": int(msg.step), "stamp": _stamp(msg), "seq": self.images + 1}
+                  "step": int(msg.step), "stamp": message_stamp(msg), "seq": self.images + 1}
         with self._lock:
             self.image = (header, bytes(msg.data))
             self.images += 1
@@ -133,7 +133,8 @@ class CameraTopics:
             return self.image, self.K, self.D
 
 
-def _stamp(msg):
+def message_stamp(msg):
+    """[s] a ROS message's header stamp (a rospy Time, or seconds), None without one."""
     stamp = getattr(getattr(msg, "header", None), "stamp", None)
     if stamp is None:
         return None
